@@ -3,7 +3,7 @@
 # Kruppa et al., SIMULTECH 2015 (DOI 10.5220/0005567503070317), Sec. 3, gives the model
 # structure but few numbers (see shared NOTES.md, erratum 6). Each entry below carries its
 # value, its unit (checked on load) and where the number comes from. The operating point at
-# the end is a true steady state (checked by test/model/test_trim.py): with these numbers the
+# the end is a true steady state (checked by test/model/test_model_steady_state.py): with these numbers the
 # trim solver puts the cold-water valve at alpha_v = 0.42, well inside (0, 1).
 #
 # Derivation of the operating point (all from the numbers below, rounded):

@@ -1,0 +1,298 @@
+"""Linear MPC of the gun temperature, eqs. (45)-(49), solved as a condensed QP with OSQP.
+
+Cost (eq. (45) with Q(i) = diag(q, 0, ..., 0), eq. (48), and R(i) = r, eq. (49)):
+
+    J = sum_{i=1}^{Hp} q (T_g(k+i) - T_g,SP)^2 + sum_{j=0}^{Hu-1} r (Delta alpha_v(k+j))^2
+
+subject to ``valve_min <= alpha_v(k+j) <= valve_max`` (eq. (46)) and optionally
+``|Delta alpha_v| <= max_move_per_step``; alpha_v is held after ``Hu`` moves. The first move is
+``Delta alpha_v(k) = alpha_v(k) - alpha_v(k-1)`` against the valve applied last (Maciejowski
+2002, Sec. 3.1; the paper counts the moves from i = 1). Only the first move is applied
+(receding horizon).
+
+Scaling (so that OSQP's tolerances mean something): the decision variables are the moves
+``z_j`` in 0.001 of full stroke (permille) and the predicted T_g is in mK, so ``q`` is per mK^2
+and ``r`` per permille^2. Condensed QP (n_z = Hu):
+
+    min 1/2 z' P z + g' z,   P = 2 (q Theta' Theta + r I),   g = 2 q Theta' (f - ref)
+    s.t. 1000 (valve_min - u_prev) <= L z <= 1000 (valve_max - u_prev)    (L lower-triangular ones)
+
+``Theta`` (Hp, Hu) holds the step-response coefficients of the model, ``f`` (Hp,) the free
+response from the estimated state (mK). P and the constraint matrix are built once; each step
+updates only the vectors ``g, l, u`` and OSQP warm-starts from the previous solution.
+
+Variants (config ``variant``): ``paper`` (no disturbance model: no integral action; the cold
+water is held at the operating point, eq. (37)), ``offset_free`` (disturbance states + Kalman
+filter, :mod:`rfgun_ros.control.observer`) and ``offset_free_ff`` (plus the measured T_cw as a
+known input over the horizon). A failed solve never raises: the controller holds the valve
+applied last (clipped to the bounds) and reports the status in :attr:`MpcController.last_info`.
+
+Pure module: no rclpy.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from rfgun_ros.control.config import MpcConfig
+from rfgun_ros.control.discretize import DiscreteModel, discretize
+from rfgun_ros.control.linearize import I_LLRF, I_TG, I_VF, linearize
+from rfgun_ros.control.observer import DISTURBANCE_UNITS, AugmentedModel, KalmanFilter, augment
+from rfgun_ros.model.parameters import PlantParams
+from rfgun_ros.model.trim import OperatingPoint
+
+log = logging.getLogger(__name__)
+
+MK = 1e3        # K -> mK
+PERMILLE = 1e3  # valve fraction -> 0.001 of stroke
+OK_STATUSES = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+
+
+def prediction_matrices(A: np.ndarray, B: np.ndarray, B_w: np.ndarray, cz: np.ndarray, hp: int, hu: int):
+    """Condensed prediction of ``y_i = cz x(k+i)``, i = 1..Hp, for moves held after Hu.
+
+    Returns ``Phi (Hp, n)`` (free response to x(k)), ``S (Hp,)`` (response to the held input
+    u(k-1)), ``Gw (Hp, nw)`` (to a known input held over the horizon) and ``Theta (Hp, Hu)``
+    (to the moves): ``y = Phi x + S u_prev + Gw w + Theta du`` (all in model units).
+    """
+    n = A.shape[0]
+    phi = np.empty((hp, n))
+    markov = np.empty(hp)
+    markov_w = np.empty((hp, B_w.shape[1]))
+    row = np.asarray(cz, float)
+    for i in range(hp):
+        markov[i] = row @ B          # cz A^i B
+        markov_w[i] = row @ B_w
+        row = row @ A
+        phi[i] = row                 # cz A^(i+1)
+    step = np.cumsum(markov)         # step[m] = sum_{j<=m} cz A^j B: y_(m+1) for a unit step at k
+    s = step.copy()
+    gw = np.cumsum(markov_w, axis=0)
+    theta = np.zeros((hp, hu))
+    for j in range(hu):
+        theta[j:, j] = step[: hp - j]
+    return phi, s, gw, theta
+
+
+@dataclass
+class CondensedQp:
+    """The condensed MPC QP of one model, set up once in OSQP (see module doc for the units)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    B_w: np.ndarray
+    cz: np.ndarray
+    hp: int
+    hu: int
+    q: float
+    r: float
+    u_min_dev: float                 # valve_min - u_op
+    u_max_dev: float
+    du_max: float | None = None
+    settings: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        phi, s, gw, theta = prediction_matrices(self.A, self.B, self.B_w, self.cz, self.hp, self.hu)
+        self.phi, self.s, self.gw, self.theta = phi, s, gw, theta
+        q, r = self.q, self.r
+        self.P = 2.0 * (q * theta.T @ theta + r * np.eye(self.hu))
+        tq = 2.0 * q * theta.T
+        self.Gx = tq @ phi * MK          # (Hu, n): gradient per state (model units)
+        self.gu = tq @ s * MK            # per unit of u_prev deviation
+        self.Gw = tq @ gw * MK
+        self.gref = tq.sum(axis=1)       # per mK of reference
+        rows = [np.tril(np.ones((self.hu, self.hu)))]
+        if self.du_max is not None:
+            rows.append(np.eye(self.hu))
+        self.Ac = np.vstack(rows)
+        self.m = self.Ac.shape[0]
+        self.solver = osqp.OSQP()
+        self._l = np.zeros(self.m)
+        self._u = np.zeros(self.m)
+        if self.du_max is not None:
+            self._l[self.hu:] = -self.du_max * PERMILLE
+            self._u[self.hu:] = self.du_max * PERMILLE
+        opts = dict(verbose=False, warm_starting=True, eps_abs=1e-6, eps_rel=1e-6, polishing=False, max_iter=4000)
+        opts.update(self.settings)
+        self.solver.setup(sp.csc_matrix(np.triu(self.P)), np.zeros(self.hu), sp.csc_matrix(self.Ac),
+                          self._l.copy(), np.maximum(self._u, 1.0), **opts)
+
+    def vectors(self, x, u_prev_dev: float, w, ref_mK: float):
+        """``(g, l, u)`` of the QP at state ``x`` (n,), last input (deviation), known input ``w``."""
+        g = self.Gx @ x + self.gu * u_prev_dev + self.Gw @ w - self.gref * ref_mK
+        lo = self._l.copy()
+        hi = self._u.copy()
+        lo[: self.hu] = (self.u_min_dev - u_prev_dev) * PERMILLE
+        hi[: self.hu] = (self.u_max_dev - u_prev_dev) * PERMILLE
+        return g, lo, hi
+
+    def solve(self, x, u_prev_dev: float, w, ref_mK: float):
+        """Update the vectors and solve; returns the OSQP result (``.x`` moves in permille)."""
+        g, lo, hi = self.vectors(x, u_prev_dev, w, ref_mK)
+        self.solver.update(q=g, l=lo, u=hi)
+        return self.solver.solve(raise_error=False)
+
+    def predicted(self, x, u_prev_dev: float, w, z) -> np.ndarray:
+        """Predicted controlled output y(k+1..k+Hp) in model units (K) for moves ``z`` (permille)."""
+        return self.phi @ x + self.s * u_prev_dev + self.gw @ w + self.theta @ (np.asarray(z) / PERMILLE)
+
+    def unconstrained_gain(self) -> np.ndarray:
+        """First row of ``-P^-1 [Gx, gu, Gw, -gref]``: the closed-form unconstrained MPC law
+        ``z_0 = -K [x; u_prev; w; ref]`` (permille per model unit)."""
+        k = np.linalg.solve(self.P, np.column_stack([self.Gx, self.gu, self.Gw, -self.gref]))
+        return k[0]
+
+
+@dataclass
+class MpcInfo:
+    """Diagnostics of the last :meth:`MpcController.update` (for the node's diagnostics topic)."""
+
+    t_s: float = float("nan")
+    status: str = "not_run"
+    ok: bool = False
+    failures: int = 0                 # failed solves since reset
+    solve_time_s: float = 0.0         # OSQP's own info.solve_time (+ polish time)
+    run_time_s: float = 0.0           # OSQP's info.run_time
+    step_time_s: float = 0.0          # whole update (estimator + QP), wall clock
+    iterations: int = 0
+    valve: float = float("nan")
+    saturated: bool = False           # first move at a valve bound
+    disturbances: dict = field(default_factory=dict)   # name -> estimate (unit of DISTURBANCE_UNITS)
+    predicted_t_g_degC: np.ndarray | None = None       # (Hp,) predicted T_g at k+1..k+Hp
+
+
+class MpcController:
+    """MPC with estimator implementing the controller protocol of rfgun_ros.loop.
+
+    ``config``: the resolved :class:`MpcConfig`; ``params``: the controller's *model*
+    parameters (a PlantParams; the plant may differ); ``op``: linearization point (default: the
+    trim point of ``params``). Nothing ROS.
+    """
+
+    def __init__(self, config: MpcConfig, params: PlantParams, *, op: OperatingPoint | None = None):
+        self.config = config
+        self.params = params
+        lin = linearize(params, op, llrf=config.model_llrf)
+        self.op = lin.op
+        self.model: DiscreteModel = discretize(lin, config.sample_time_s, delays=config.model_delays)
+        dist = config.disturbances
+        self.aug: AugmentedModel = augment(self.model, dist)
+        n = self.model.n
+        qd = np.full(self.aug.n, config.state_noise_K ** 2)
+        qd[I_LLRF] = (abs(params.llrf_fit_gain_W * params.detuning_coeff_per_K) * config.state_noise_K) ** 2
+        qd[I_VF] = (config.state_noise_K * 0.01) ** 2
+        qd[6:n] = (config.state_noise_K * 1e-3) ** 2          # registers are exact copies of T_1
+        for j, name in enumerate(dist):
+            qd[n + j] = config.disturbance_noise[name] ** 2
+        self.kf = KalmanFilter(self.aug, qd, np.full(5, config.sensor_noise_K ** 2))
+        cz = np.zeros(self.aug.n)
+        cz[I_TG] = 1.0                                          # Q(i) = diag(q, 0, ...), eq. (48)
+        self.u_op = float(self.op.valve)
+        self.y_op = np.array(self.op.outputs)
+        self.t_cw_op = float(self.op.inputs[4])
+        self.t_sp_op = float(self.op.inputs[0])
+        self.qp = CondensedQp(
+            self.aug.A, self.aug.B, self.aug.B_w, cz, config.prediction_horizon, config.control_horizon,
+            config.q_per_mK2, config.r_per_permille2, config.valve_min - self.u_op, config.valve_max - self.u_op,
+            config.max_move_per_step,
+            settings=dict(eps_abs=config.eps_abs, eps_rel=config.eps_rel, max_iter=config.max_iter,
+                          polishing=config.polishing))
+        self.last_info = MpcInfo()
+        self.reset(self.u_op)
+
+    # ---- protocol -----------------------------------------------------------------------------
+    def reset(self, valve: float) -> None:
+        """Bumpless start from the applied ``valve``; the estimator starts at the operating point
+        and is converged on the first measurement (see :meth:`update`)."""
+        self.kf.reset()
+        self._u = min(max(float(valve), self.config.valve_min), self.config.valve_max)
+        self._first = True
+        self._t_next = -math.inf
+        self._failures = 0
+        self.last_info = MpcInfo(valve=self._u)
+
+    def _exo(self, m) -> np.ndarray:
+        w = np.zeros(3)
+        if self.config.feedforward_cold_water and math.isfinite(m.t_cw):
+            w[0] = m.t_cw - self.t_cw_op
+        return w
+
+    def update(self, m) -> float:
+        """One control step from a :class:`rfgun_ros.loop.Measurement`; returns alpha_v in [0, 1]."""
+        t0 = time.perf_counter()
+        cfg = self.config
+        if m.t_s < self._t_next - 1e-9:   # controller slower than the loop: hold between samples
+            return self._u
+        self._t_next = m.t_s + cfg.sample_time_s
+        u_prev = m.valve_applied if math.isfinite(m.valve_applied) else self._u
+        u_prev = min(max(u_prev, cfg.valve_min), cfg.valve_max)
+        y = np.array([m.t_g, m.t_1, m.t_2, m.t_3, m.t_4]) - self.y_op
+        w = self._exo(m)
+        if self._first:
+            self._converge(y, u_prev - self.u_op, w)
+            self._first = False
+        x = self.kf.correct(y, w)
+        ref_mK = (m.setpoint - self.t_sp_op) * MK if math.isfinite(m.setpoint) else 0.0
+        info = MpcInfo(t_s=m.t_s, failures=self._failures)
+        u_dev = u_prev - self.u_op
+        res = self.qp.solve(x, u_dev, w, ref_mK)
+        status = res.info.status_val
+        z = res.x
+        if status in OK_STATUSES and z is not None and np.all(np.isfinite(z)):
+            u = u_prev + z[0] / PERMILLE
+            u = min(max(u, cfg.valve_min), cfg.valve_max)
+            info.ok = True
+            info.predicted_t_g_degC = self.y_op[0] + self.qp.predicted(x, u_dev, w, z)
+        else:  # hold the safe input: the valve applied last
+            u = u_prev
+            self._failures += 1
+            info.failures = self._failures
+            log.warning("MPC solve failed at t = %.1f s (status %s): holding alpha_v = %.4f",
+                        m.t_s, res.info.status, u)
+        self.kf.predict(u - self.u_op, w)
+        self._u = u
+        tol = 1e-6
+        info.status = str(res.info.status)
+        info.solve_time_s = float(res.info.solve_time + res.info.polish_time)
+        info.run_time_s = float(res.info.run_time)
+        info.iterations = int(res.info.iter)
+        info.valve = u
+        info.saturated = u <= cfg.valve_min + tol or u >= cfg.valve_max - tol
+        n = self.model.n
+        info.disturbances = {name: float(x[n + j]) for j, name in enumerate(self.aug.disturbances)}
+        info.step_time_s = time.perf_counter() - t0
+        self.last_info = info
+        return u
+
+    def _converge(self, y, u_dev: float, w, steps: int = 2000) -> None:
+        """Start-up: run the filter on the first measurement held constant with the valve held,
+        so that the estimate starts near the steady state the sensors show (no start transient)."""
+        for _ in range(steps):
+            self.kf.correct(y, w)
+            self.kf.predict(u_dev, w)
+
+    # ---- export ---------------------------------------------------------------------------
+    def export_arrays(self) -> dict[str, np.ndarray]:
+        """The controller's discrete model and tuning as arrays (for ``rfgun export-model``)."""
+        c = self.config
+        return {
+            "A": self.model.A, "B": self.model.B, "B_w": self.model.B_w, "C": self.model.C, "D_w": self.model.D_w,
+            "A_aug": self.aug.A, "B_aug": self.aug.B, "C_aug": self.aug.C, "kalman_gain": self.kf.L,
+            "x_op": self.model.lin.x_op, "u_op": np.array(self.u_op), "y_op": self.y_op,
+            "w_op": np.array([self.t_cw_op, 0.0, 0.0]),
+            "u_bounds": np.array([c.valve_min, c.valve_max]),
+            "du_max": np.array(np.nan if c.max_move_per_step is None else c.max_move_per_step),
+            "Hp": np.array(c.prediction_horizon), "Hu": np.array(c.control_horizon),
+            "q_per_mK2": np.array(c.q_per_mK2), "r_per_permille2": np.array(c.r_per_permille2),
+            "Ts_s": np.array(c.sample_time_s), "variant": np.array(c.variant),
+            "state_names": np.array(self.model.state_names), "output_names": np.array(self.model.output_names),
+            "disturbance_names": np.array(self.aug.disturbances, dtype=str),
+            "disturbance_units": np.array([DISTURBANCE_UNITS[d] for d in self.aug.disturbances], dtype=str),
+            "model_llrf": np.array(c.model_llrf),
+        }

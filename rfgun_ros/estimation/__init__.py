@@ -1,0 +1,10 @@
+"""Parameter estimation from recorded data (Kruppa et al. 2015, Sec. 4).
+
+* :mod:`.dataset` -- bags (and CSV archive exports, :mod:`.csv_import`) -> aligned arrays.
+* :mod:`.models` -- batched simulators of the gun part, the circuit part and the closed circuit.
+* :mod:`.fit` -- bounded, scaled output-error least squares with Jacobian confidence intervals.
+* :mod:`.componentwise` (Sec. 4.1), :mod:`.overall` (Sec. 4.2), :mod:`.metrics` (NRMSE fit %),
+  :mod:`.plots` (Figs. 8-12), :mod:`.generate` (FLASH-like data sets), :mod:`.cli`.
+
+Pure modules (no rclpy) except the bag *writing* helpers, which serialize with rclpy.
+"""

@@ -1,0 +1,172 @@
+"""FLASH-like measurement sets for identification (facility data are not available to us).
+
+The plant is run in closed loop (:func:`rfgun_ros.loop.run_closed_loop`: true plant, physical
+LLRF amplitude loop at 10 pulses per tick, seeded sensor noise) with
+
+* a **true parameter set** that differs from ``config/plant_nominal.yaml`` by the factors of
+  :data:`TRUE_MISMATCH` (a few to 30 %, on every parameter that the data can identify, plus
+  the unidentifiable ones left at nominal so that the flow scale stays the reference);
+* the cold-water valve under PI control (the facility's controller) plus small **test moves**:
+  a seeded random sequence of valve offsets of +-``move_amplitude`` held 60-300 s;
+* **RF**: forward-power steps of +-3-5 % and short trips (RF off for a few seconds);
+* **heater** steps of +-0.05 (300 W) and a **cold-water drift** (slow sine, random walk, step);
+* 1 mK sensor noise, 1 s sampling.
+
+Everything is seeded: the same call gives the same arrays bit for bit. Pure except
+:func:`write_dataset_bag` (rclpy serialization).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from rfgun_ros.control.pid import PidController, PidGains
+from rfgun_ros.estimation.dataset import Dataset, write_bag
+from rfgun_ros.loop import Measurement, run_closed_loop
+from rfgun_ros.model.parameters import PlantParams, load_nominal
+from rfgun_ros.scenario import Scenario, scenario_from_mapping
+
+log = logging.getLogger(__name__)
+
+#: true plant = nominal x these factors (unlisted parameters are nominal)
+TRUE_MISMATCH = {
+    "pipe_water_volume_m3": 1.10,
+    "k_pipe_gun_W_K": 0.92,
+    "k_gun_env_W_K": 1.30,
+    "gun_copper_volume_m3": 1.06,
+    "loaded_impedance_ohm": 0.97,     # coupling / power-meter calibration: 3 % less heat per W
+    "detuning_coeff_per_K": 1.10,
+    "delay_21_s": 1.15,
+    "delay_32_s": 0.90,
+    "heater_volume_m3": 0.85,
+    "heater_max_power_W": 0.95,
+    "tank_volume_m3": 1.20,
+    "valve_time_constant_s": 1.30,
+}
+
+
+@dataclass(frozen=True)
+class GenerationSpec:
+    """What one data set looks like; ``seed`` drives every random choice."""
+
+    name: str
+    duration_s: float
+    seed: int
+    noise_std_K: float = 0.001
+    move_amplitude: float = 0.0015
+    trips: int = 2
+    mismatch: tuple[tuple[str, float], ...] = tuple(sorted(TRUE_MISMATCH.items()))
+
+
+IDENT_SPEC = GenerationSpec("ident", 6 * 3600.0, seed=11)
+VALIDATION_SPEC = GenerationSpec("validation", 4 * 3600.0, seed=23)
+
+
+def true_params(spec: GenerationSpec, nominal: PlantParams | None = None) -> PlantParams:
+    return (nominal or load_nominal()).scaled(dict(spec.mismatch))
+
+
+def _scenario(spec: GenerationSpec) -> Scenario:
+    rng = np.random.default_rng(spec.seed)
+    nom = load_nominal()
+    dur = spec.duration_s
+    # forward power steps (W): a new level every 20-50 min, +-3-5 % of nominal
+    pf = [{"type": "constant", "value": nom.forward_power_W}]
+    t, level = rng.uniform(600, 1200), 0.0
+    while t < dur - 600:
+        new = float(rng.choice([-1, 1]) * rng.uniform(0.03, 0.05) * nom.forward_power_W) if level == 0 else 0.0
+        pf.append({"type": "step", "time_s": float(round(t)), "amplitude": new - level})
+        level = new
+        t += rng.uniform(1200, 3000)
+    # heater steps +-0.05
+    ht = [{"type": "constant", "value": nom.heater_fraction}]
+    t, level = rng.uniform(900, 1800), 0.0
+    while t < dur - 600:
+        new = float(rng.choice([-0.05, 0.05])) if level == 0 else 0.0
+        ht.append({"type": "step", "time_s": float(round(t)), "amplitude": new - level})
+        level = new
+        t += rng.uniform(1200, 2400)
+    # cold water: slow drift + random walk + one step
+    cw = [{"type": "constant", "value": nom.cold_water_degC},
+          {"type": "sine", "amplitude": 0.3, "period_s": 6 * 3600.0, "phase_s": float(rng.uniform(0, 6 * 3600))},
+          {"type": "random_walk", "std_per_sqrt_s": 2.0e-3, "seed": int(rng.integers(0, 2**31))},
+          {"type": "step", "time_s": float(round(rng.uniform(0.3, 0.7) * dur)), "amplitude": 0.3}]
+    trips = []
+    for i in range(spec.trips):
+        a = float(round((i + 1) * dur / (spec.trips + 1) + rng.uniform(-300, 300)))
+        trips.append([a, a + float(rng.integers(2, 6))])
+    doc = {
+        "format": "rfgun_ros/scenario/1", "name": f"identification-{spec.name}",
+        "description": f"FLASH-like identification data set {spec.name} (rfgun_ros.estimation.generate)",
+        "duration_s": dur, "control_period_s": 1.0, "seed": spec.seed, "llrf_model": "amplitude_loop",
+        "sensor_noise_std_K": spec.noise_std_K, "plant_mismatch": dict(spec.mismatch),
+        "forward_power_W": pf, "heater_fraction": ht, "cold_water_degC": cw, "rf_off": trips,
+    }
+    return scenario_from_mapping(doc, where=f"generate.{spec.name}")
+
+
+class TestMoveController:
+    """PI valve control plus a seeded sequence of small valve offsets (test moves)."""
+
+    def __init__(self, spec: GenerationSpec):
+        self.pid = PidController(PidGains())
+        rng = np.random.default_rng(spec.seed + 1000)
+        n = int(spec.duration_s) + 1
+        moves = np.zeros(n)
+        t = int(rng.uniform(300, 600))
+        while t < n:
+            length = int(rng.uniform(60, 300))
+            moves[t:t + length] = rng.choice([-1.0, 0.0, 1.0]) * spec.move_amplitude
+            t += length
+        self.moves = moves
+
+    def reset(self, valve: float) -> None:
+        self.pid.reset(valve)
+
+    def update(self, m: Measurement) -> float:
+        k = min(int(round(m.t_s)), self.moves.shape[0] - 1)
+        return min(max(self.pid.update(m) + float(self.moves[k]), 0.0), 1.0)
+
+
+def generate(spec: GenerationSpec, progress: Callable[[int, int], None] | None = None) -> tuple[Dataset, np.ndarray]:
+    """Run the closed loop for ``spec``; returns the data set and the valve commands (N,)."""
+    sc = _scenario(spec)
+    ctrl = TestMoveController(spec)
+    logd = run_closed_loop(sc, ctrl, progress=progress)
+    ms = logd.measurements
+    sig = {name: np.array([getattr(m, name) for m in ms]) for name in ("t_g", "t_1", "t_2", "t_3", "t_4", "t_cw")}
+    sig["setpoint"] = logd.setpoint.copy()
+    sig["valve"] = logd.valve.copy()                       # applied over [t_k, t_k+1)
+    sig["heater"] = np.array([sc.inputs_at(m.t_s).heater_fraction for m in ms])
+    sig["pump"] = np.array([sc.inputs_at(m.t_s).pump_fraction for m in ms])
+    sig["forward_power"] = logd.p_for_W.copy()             # average over [t_k, t_k+1)
+    var = {s: spec.noise_std_K ** 2 for s in ("t_g", "t_1", "t_2", "t_3", "t_4", "t_cw")}
+    ds = Dataset(logd.t_s.copy(), sig, var, logd.t_g_true.copy(), f"generated:{spec.name}")
+    return ds, logd.valve.copy()
+
+
+def write_dataset_bag(spec: GenerationSpec, path, *, overwrite: bool = True) -> int:
+    """Generate ``spec`` and write it as a bag (deterministic bytes); returns the message count."""
+    ds, cmd = generate(spec)
+    return write_bag(ds, path, valve_command=cmd, overwrite=overwrite)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m rfgun_ros.estimation.generate [OUT_DIR]``: regenerate bags/ident.mcap, bags/validation.mcap."""
+    import argparse
+    from pathlib import Path
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("out_dir", nargs="?", default="bags")
+    args = ap.parse_args(argv)
+    out = Path(args.out_dir)
+    for spec in (IDENT_SPEC, VALIDATION_SPEC):
+        n = write_dataset_bag(spec, out / f"{spec.name}.mcap")
+        print(f"{out / (spec.name + '.mcap')}: {n} messages, {spec.duration_s / 3600:.1f} h, seed {spec.seed}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,161 @@
+"""Starts the node graph as separate processes, waits until it is connected, supervises, stops.
+
+Each node is its own process in its own process group (a non-interactive shell's background
+jobs ignore SIGINT, so the launcher signals each group directly: SIGINT, then SIGTERM, then
+SIGKILL after bounded waits) and every child is reaped. DDS stays on loopback: the children
+get ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the user set a discovery range.
+The launcher's own small rclpy node only reads the graph, calls ``/plant_sim/start`` and
+listens to ``/diagnostics`` for the progress line.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from rfgun_ros import topics
+
+STOP_WAIT_S = (5.0, 3.0)  # after SIGINT, after SIGTERM
+
+
+def ros_environment(run_dir: Path, base: dict | None = None) -> dict:
+    """Environment for node processes: loopback discovery unless the user chose a range."""
+    env = dict(os.environ if base is None else base)
+    if not env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") and not env.get("ROS_LOCALHOST_ONLY"):
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("ROS_LOG_DIR", str(run_dir / "log"))
+    if not env.get("AMENT_PREFIX_PATH"):
+        env["AMENT_PREFIX_PATH"] = sys.prefix
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+@dataclass
+class NodeProcess:
+    name: str
+    module: str
+    proc: subprocess.Popen
+    log_path: Path
+    stopped: bool = False
+
+
+@dataclass
+class Launcher:
+    run_dir: Path
+    env: dict
+    params_file: Path
+    procs: list[NodeProcess] = field(default_factory=list)
+
+    def start(self, name: str, module: str) -> NodeProcess:
+        log_path = self.run_dir / f"{name}.log"
+        f = open(log_path, "wb")
+        cmd = [sys.executable, "-m", module, "--ros-args", "--params-file", str(self.params_file)]
+        proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=self.env, start_new_session=True)
+        f.close()
+        np_ = NodeProcess(name, module, proc, log_path)
+        self.procs.append(np_)
+        return np_
+
+    def dead(self) -> list[NodeProcess]:
+        """Nodes that exited although nobody stopped them (plant_sim's exit 0 is its normal end)."""
+        return [p for p in self.procs if not p.stopped and p.proc.poll() is not None
+                and not (p.name == "plant_sim" and p.proc.returncode == 0)]
+
+    def stop(self, names: list[str] | None = None) -> None:
+        """Stop nodes (all by default) in the given order: SIGINT, SIGTERM, SIGKILL, then reap."""
+        todo = [p for p in self.procs if names is None or p.name in names]
+        for sig, wait in ((signal.SIGINT, STOP_WAIT_S[0]), (signal.SIGTERM, STOP_WAIT_S[1]), (signal.SIGKILL, 5.0)):
+            alive = [p for p in todo if p.proc.poll() is None]
+            if not alive:
+                break
+            for p in alive:
+                p.stopped = True
+                try:
+                    os.killpg(p.proc.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(p.proc.poll() is None for p in alive):
+                time.sleep(0.05)
+        for p in todo:
+            p.stopped = True
+            try:
+                p.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                pass
+
+    def tail(self, p: NodeProcess, lines: int = 15) -> str:
+        try:
+            text = p.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join(text[-lines:])
+
+
+def write_params(path: Path, params: dict[str, dict]) -> None:
+    """One --params-file for the whole run (also the run's record of what was started)."""
+    doc = {node: {"ros__parameters": p} for node, p in params.items()}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+
+
+class GraphWatcher:
+    """The launcher's own node: graph checks, plant start, progress from /diagnostics."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.rclpy = rclpy
+        rclpy.init(args=["--ros-args", "-r", "__node:=rfgun_launcher"])
+        self.node = rclpy.create_node("rfgun_launcher")
+        self.progress = {}
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.qos("diagnostics"))
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            if st.name == "rfgun/plant_sim":
+                self.progress = {kv.key: kv.value for kv in st.values}
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            self.rclpy.spin_once(self.node, timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
+            if time.monotonic() >= end:
+                return
+
+    def subscribers(self, topic: str) -> set[str]:
+        return {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
+
+    def publishers(self, topic: str) -> set[str]:
+        return {i.node_name for i in self.node.get_publishers_info_by_topic(topic)}
+
+    def missing_links(self, expected_subs: dict[str, set[str]], expected_pubs: dict[str, set[str]]) -> list[str]:
+        out = []
+        for t, nodes in expected_subs.items():
+            miss = nodes - self.subscribers(t)
+            out += [f"{n} not subscribed to {t}" for n in sorted(miss)]
+        for t, nodes in expected_pubs.items():
+            miss = nodes - self.publishers(t)
+            out += [f"{n} not publishing {t}" for n in sorted(miss)]
+        return out
+
+    def start_plant(self, timeout_s: float = 10.0) -> bool:
+        from std_srvs.srv import Trigger
+        cli = self.node.create_client(Trigger, "/plant_sim/start")
+        if not cli.wait_for_service(timeout_sec=timeout_s):
+            return False
+        fut = cli.call_async(Trigger.Request())
+        end = time.monotonic() + timeout_s
+        while not fut.done() and time.monotonic() < end:
+            self.rclpy.spin_once(self.node, timeout_sec=0.05)
+        return fut.done() and fut.result().success
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()

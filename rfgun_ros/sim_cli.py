@@ -1,0 +1,192 @@
+"""``rfgun sim [SCENARIO] --controller pid|mpc --bag PATH``: the closed loop as a node graph.
+
+Validates every input first (scenario, parameter files: a mistake is one line and exit code
+2 before any node runs), starts recorder, LLRF emulator, controller and plant as separate
+processes (rfgun_ros.launcher), waits until the graph is connected, runs the scenario with a
+progress line, stops everything cleanly (also on Ctrl-C), and prints the control quality
+computed from the bag. Exit code 1 if any node died.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+from rfgun_ros import topics
+from rfgun_ros.errors import ConfigError
+from rfgun_ros.model.llrf import LLRF_MODELS
+from rfgun_ros.model.parameters import load_plant_params
+from rfgun_ros.scenario import load_scenario
+
+CONTROLLER_MODULES = {"pid": "rfgun_ros.nodes.pid_controller", "mpc": "rfgun_ros.nodes.mpc_controller"}
+DEFAULT_CONTROLLER = "mpc"
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sim", help="run a scenario in closed loop as a ROS 2 node graph, record an MCAP bag",
+                       description=__doc__)
+    p.add_argument("scenario", nargs="?", default="default",
+                   help="scenario name (config/scenarios/NAME.yaml) or path (default: default)")
+    p.add_argument("--controller", choices=[*CONTROLLER_MODULES, "none"], default=DEFAULT_CONTROLLER,
+                   help=f"valve controller (default {DEFAULT_CONTROLLER}; none = valve held at trim)")
+    p.add_argument("--bag", help="bag to write (default RUN_DIR/run.mcap); never overwritten")
+    p.add_argument("--run-dir", help="directory for bag, logs, plot (default runs/DATE-TIME-SCENARIO)")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep: as fast as the graph goes, deterministic; realtime: wall clock x --rate")
+    p.add_argument("--rate", type=float, default=1.0, help="real-time mode: plant s per wall s (default 1)")
+    p.add_argument("--llrf-model", choices=LLRF_MODELS, help="override the scenario's LLRF model")
+    p.add_argument("--plant-params", help="plant parameter YAML (default: the scenario's)")
+    p.add_argument("--model-params", help="parameter YAML of the controller's model (mpc; default: plant's)")
+    p.add_argument("--metrics-json", help="write the control-quality figures here")
+    p.add_argument("--no-plot", action="store_true", help="do not write RUN_DIR/run.png")
+    p.add_argument("--startup-timeout", type=float, default=30.0, help="wall s for the graph to connect")
+    p.set_defaults(func=run_sim)
+
+
+def _status(line: str) -> None:
+    if sys.stderr.isatty():
+        sys.stderr.write("\r" + line.ljust(100))
+    else:
+        sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+
+
+def run_sim(args) -> int:
+    from rfgun_ros.launcher import GraphWatcher, Launcher, ros_environment, write_params
+    from rfgun_ros.runlog import plot_runs, read_run, run_quality
+
+    if not args.rate > 0:
+        raise ConfigError(f"--rate = {args.rate}: expected a positive rate factor (plant s per wall s)")
+    sc = load_scenario(args.scenario)
+    for opt in ("plant_params", "model_params"):
+        if getattr(args, opt):
+            load_plant_params(getattr(args, opt))
+    if args.controller == "mpc":
+        import importlib.util
+        if importlib.util.find_spec(CONTROLLER_MODULES["mpc"]) is None:
+            raise ConfigError("--controller mpc: the mpc_controller node is not part of this build; use pid")
+    run_dir = Path(args.run_dir or Path("runs") / f"{datetime.now():%Y%m%d-%H%M%S}-{sc.name}").resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    bag = Path(args.bag).resolve() if args.bag else run_dir / "run.mcap"
+    if bag.exists():
+        raise ConfigError(f"--bag {bag}: file exists; refusing to overwrite (choose another path)")
+    scenario_path = str(sc.source)
+    stats = {n: str(run_dir / f"{n}.stats.json") for n in ("plant_sim", "llrf_emulator", "controller", "mcap_recorder")}
+    params = {
+        "mcap_recorder": {"output": str(bag), "use_sim_time": True, "stats_file": stats["mcap_recorder"]},
+        "llrf_emulator": {"scenario": scenario_path, "model": args.llrf_model or "", "use_sim_time": True,
+                          "stats_file": stats["llrf_emulator"]},
+        "plant_sim": {"scenario": scenario_path, "mode": args.mode, "rate_factor": float(args.rate),
+                      "autostart": False, "stats_file": stats["plant_sim"],
+                      "require_controller": args.controller != "none",
+                      "plant_params_file": str(Path(args.plant_params).resolve()) if args.plant_params else ""},
+    }
+    if args.controller != "none":
+        cparams = {"use_sim_time": True, "stats_file": stats["controller"]}
+        if args.controller == "mpc":
+            model = args.model_params or args.plant_params
+            cparams.update({"scenario": scenario_path,
+                            "model_params_file": str(Path(model).resolve()) if model else ""})
+        params[f"{args.controller}_controller"] = cparams
+    params_file = run_dir / "params.yaml"
+    write_params(params_file, params)
+    env = ros_environment(run_dir)
+    for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR", "AMENT_PREFIX_PATH"):
+        os.environ[k] = env[k]
+    launcher = Launcher(run_dir, env, params_file)
+    watcher = None
+    t0 = time.monotonic()
+    interrupted = False
+    failed: list = []
+    try:
+        launcher.start("mcap_recorder", "rfgun_ros.nodes.mcap_recorder")
+        launcher.start("llrf_emulator", "rfgun_ros.nodes.llrf_emulator")
+        ctrl = None
+        if args.controller != "none":
+            ctrl = f"{args.controller}_controller"
+            launcher.start(ctrl, CONTROLLER_MODULES[args.controller])
+        launcher.start("plant_sim", "rfgun_ros.nodes.plant_sim")
+        watcher = GraphWatcher()
+        plant_topics = [t.name for t in topics.TOPICS if t.publisher == "plant_sim"]
+        exp_subs = {t: {"mcap_recorder"} for t in plant_topics}
+        exp_subs[topics.TRUTH_T_G] = {"mcap_recorder", "llrf_emulator"}
+        exp_pubs = {topics.FORWARD_POWER: {"llrf_emulator"}}
+        if ctrl:
+            exp_subs[topics.SENSOR_TOPICS["t_g"]] = {"mcap_recorder", ctrl}
+            exp_pubs[topics.VALVE_COMMAND] = {ctrl}
+        deadline = time.monotonic() + args.startup_timeout
+        while True:
+            watcher.spin(0.1)
+            failed = launcher.dead()
+            if failed:
+                break
+            missing = watcher.missing_links(exp_subs, exp_pubs)
+            if not missing:
+                break
+            if time.monotonic() > deadline:
+                print(f"rfgun sim: the graph did not connect within {args.startup_timeout:.0f} s: "
+                      + "; ".join(missing[:6]), file=sys.stderr)
+                return 1
+        if not failed:
+            if not watcher.start_plant():
+                print("rfgun sim: plant_sim did not accept /plant_sim/start", file=sys.stderr)
+                return 1
+            t_start = time.monotonic()
+            _status(f"started {args.controller} on '{sc.name}' ({sc.duration_s:.0f} s plant time, {args.mode})")
+            plant = next(p for p in launcher.procs if p.name == "plant_sim")
+            last_print = 0.0
+            while plant.proc.poll() is None:
+                watcher.spin(0.2)
+                failed = launcher.dead()
+                if failed:
+                    break
+                now = time.monotonic()
+                if now - last_print >= 1.0 and watcher.progress:
+                    last_print = now
+                    pr = watcher.progress
+                    t_sim = float(pr.get("sim_time_s", 0.0))
+                    _status(f"t = {t_sim:7.0f} / {sc.duration_s:.0f} s ({100 * t_sim / sc.duration_s:5.1f} %), "
+                            f"{t_sim / max(now - t_start, 1e-9):6.0f}x real time, "
+                            f"T_g - SP = {float(pr.get('t_g_true_minus_setpoint_mK', 'nan')):+.3f} mK")
+            if sys.stderr.isatty():
+                sys.stderr.write("\n")
+            if plant.proc.poll() not in (None, 0):
+                failed = [plant]
+    except KeyboardInterrupt:
+        interrupted = True
+        print("\nrfgun sim: interrupted; stopping the nodes", file=sys.stderr)
+    finally:
+        if watcher is not None:
+            watcher.close()
+        order = [p.name for p in launcher.procs if p.name != "mcap_recorder"]
+        launcher.stop(order)           # controller, LLRF, plant first ...
+        launcher.stop(["mcap_recorder"])  # ... the recorder last, so it gets everything
+    wall = time.monotonic() - t0
+    for p in failed:
+        print(f"rfgun sim: node {p.name} died (exit code {p.proc.returncode}); last lines of {p.log_path}:\n"
+              f"{launcher.tail(p)}", file=sys.stderr)
+    if not bag.exists():
+        print("rfgun sim: no bag was written", file=sys.stderr)
+        return 1
+    try:
+        series = read_run(bag)
+    except Exception as exc:  # noqa: BLE001 - report an unreadable bag as a failed run, with its reason
+        print(f"rfgun sim: cannot read {bag}: {exc}", file=sys.stderr)
+        return 1
+    q = run_quality(series)
+    print(f"controller {args.controller}, scenario {sc.name}: {q.summary()}")
+    print(f"bag: {bag}  (wall {wall:.1f} s, {series.t_s[-1] / max(wall, 1e-9):.0f}x real time overall)")
+    if args.metrics_json:
+        doc = {"scenario": sc.name, "controller": args.controller, "mode": args.mode, "bag": str(bag),
+               "wall_s": wall, **q.as_dict()}
+        Path(args.metrics_json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    if not args.no_plot:
+        png = plot_runs({args.controller: series}, run_dir / "run.png",
+                        title=f"{sc.name}: {args.controller}, T_g - T_g,SP (true)")
+        print(f"plot: {png}")
+    if interrupted:
+        return 130
+    return 1 if failed else 0

@@ -1,0 +1,161 @@
+"""The one place for topic names, message types, units, rates and QoS of the node graph.
+
+``msg_conventions.md`` is checked against :data:`TOPICS` by a test, so code and document cannot
+drift. Only standard message types from common_interfaces are used. This module imports the
+message classes lazily (``msg_class``) so pure code can read names without rclpy.
+
+Stamps: every message of tick k carries ``header.stamp = t_k`` (plant simulation time, the
+clock master's). An answer (valve command, forward power) carries the stamp of the measurement
+it answers; the plant ties answers to ticks by that stamp, never by counting messages.
+"""
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+
+NS = "/rfgun"
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    type_name: str          # pkg/msg/Name
+    unit: str
+    rate: str
+    qos: str                # key of QOS_PROFILES
+    publisher: str          # node name(s)
+    subscribers: tuple[str, ...]
+    description: str
+
+
+# QoS per topic kind: (reliability, durability, history, depth)
+QOS_PROFILES = {
+    # every tick's data, recorded: reliable, and deep enough that a recorder lagging a few
+    # hundred ticks behind loses nothing (the writer keeps the samples until acknowledged)
+    "data": ("reliable", "volatile", "keep_last", 1000),
+    # commands and answers of the lockstep protocol: reliable (brief: RELIABLE for commands)
+    "command": ("reliable", "volatile", "keep_last", 1000),
+    # diagnostics: reliable, shallow (the latest status matters)
+    "diagnostics": ("reliable", "volatile", "keep_last", 100),
+    # /clock: reliable publisher (a best-effort subscriber such as rclpy's TimeSource matches)
+    "clock": ("reliable", "volatile", "keep_last", 1000),
+}
+
+SENSOR_NAMES = ("t_g", "t_1", "t_2", "t_3", "t_4", "t_cw")
+SENSOR_TOPICS = {s: f"{NS}/sensors/{s}" for s in SENSOR_NAMES}
+SETPOINT = f"{NS}/setpoint"
+TRUTH_T_G = f"{NS}/truth/t_g"
+ACTUATORS = f"{NS}/actuators"
+FORWARD_POWER = f"{NS}/llrf/forward_power"
+VALVE_COMMAND = f"{NS}/valve/command"
+MPC_PREDICTION = f"{NS}/mpc/predicted_t_g"
+CLOCK = "/clock"
+DIAGNOSTICS = "/diagnostics"
+
+ACTUATOR_JOINTS = ("cold_water_valve", "heater", "pump")
+VALVE_JOINT = "cold_water_valve"
+FORWARD_POWER_JOINT = "forward_power"
+
+PLANT = "plant_sim"
+LLRF = "llrf_emulator"
+CONTROLLERS = ("pid_controller", "mpc_controller")
+RECORDER = "mcap_recorder"
+
+_SENSOR_DOC = {
+    "t_g": "gun body temperature, iris sensor T_g (Fig. 4)",
+    "t_1": "return water at the gun outlet T_1",
+    "t_2": "return water at sensor 2, T_2 = T_1(t - T_d21)",
+    "t_3": "heater outlet T_3",
+    "t_4": "gun inlet after the mixing valve T_4",
+    "t_cw": "cold-water supply T_cw (measured disturbance)",
+}
+
+TOPICS: tuple[Topic, ...] = (
+    Topic(CLOCK, "rosgraph_msgs/msg/Clock", "s (sim time)", "1 per tick", "clock", PLANT,
+          (LLRF, *CONTROLLERS, RECORDER), "simulation time t_k, published first in each tick"),
+    *(Topic(SENSOR_TOPICS[s], "sensor_msgs/msg/Temperature", "degC", "1 per tick", "data", PLANT,
+            (*CONTROLLERS, RECORDER) if s == "t_g" else ("mpc_controller", RECORDER),
+            _SENSOR_DOC[s] + "; variance = sensor noise^2 (K^2)") for s in SENSOR_NAMES),
+    Topic(SETPOINT, "sensor_msgs/msg/Temperature", "degC", "1 per tick", "data", PLANT,
+          (LLRF, *CONTROLLERS, RECORDER), "gun temperature set point T_g,SP of the scenario"),
+    Topic(TRUTH_T_G, "sensor_msgs/msg/Temperature", "degC", "1 per tick", "data", PLANT,
+          (LLRF, RECORDER), "noise-free T_g (evaluation; the LLRF's detuning follows the real cavity)"),
+    Topic(ACTUATORS, "sensor_msgs/msg/JointState", "1 (fractions 0..1)", "1 per tick", "data", PLANT,
+          (*CONTROLLERS, RECORDER),
+          "applied alpha_v, alpha_h, alpha_p over [t_k, t_k+1) (names cold_water_valve, heater, pump)"),
+    Topic(FORWARD_POWER, "sensor_msgs/msg/JointState", "W", "1 per tick (10 RF pulses)", "command", LLRF,
+          (PLANT, RECORDER), "average forward power P_for over [t_k, t_k+1) (eq. 36), name forward_power"),
+    Topic(VALVE_COMMAND, "sensor_msgs/msg/JointState", "1 (fraction 0..1)", "1 per tick", "command",
+          "pid_controller | mpc_controller", (PLANT, RECORDER),
+          "cold-water valve command alpha_v answering the measurements stamped t_k"),
+    Topic(MPC_PREDICTION, "std_msgs/msg/Float64MultiArray", "degC", "1 per tick", "data", "mpc_controller",
+          (RECORDER,), "MPC predicted T_g over the horizon, t_k+1 .. t_k+Hp (one sample per Ts)"),
+    Topic(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "-", "every diagnostics_period_s", "diagnostics",
+          "every node", (RECORDER,), "health and figures of each node"),
+)
+
+TOPIC_BY_NAME = {t.name: t for t in TOPICS}
+
+
+def qos(kind: str):
+    """rclpy QoSProfile for a QOS_PROFILES key (imports rclpy)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    rel, dur, hist, depth = QOS_PROFILES[kind]
+    return QoSProfile(
+        reliability=ReliabilityPolicy.RELIABLE if rel == "reliable" else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE if dur == "volatile" else DurabilityPolicy.TRANSIENT_LOCAL,
+        history=HistoryPolicy.KEEP_LAST if hist == "keep_last" else HistoryPolicy.KEEP_ALL,
+        depth=depth)
+
+
+def topic_qos(name: str):
+    return qos(TOPIC_BY_NAME[name].qos)
+
+
+def msg_class(type_name: str):
+    """The Python message class of ``pkg/msg/Name`` (imports the ROS message package)."""
+    pkg, _, cls = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+
+
+# ---- stamps ------------------------------------------------------------------------------------
+def ns_to_stamp(t_ns: int):
+    from builtin_interfaces.msg import Time
+    return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+
+
+def stamp_to_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def seconds_to_ns(t_s: float) -> int:
+    return int(round(t_s * 1e9))
+
+
+# ---- message builders --------------------------------------------------------------------------
+def temperature(t_ns: int, value_degC: float, variance_K2: float, frame_id: str):
+    from sensor_msgs.msg import Temperature
+    m = Temperature()
+    m.header.stamp = ns_to_stamp(t_ns)
+    m.header.frame_id = frame_id
+    m.temperature = float(value_degC)
+    m.variance = float(variance_K2)
+    return m
+
+
+def joint_state(t_ns: int, names, positions, frame_id: str = ""):
+    from sensor_msgs.msg import JointState
+    m = JointState()
+    m.header.stamp = ns_to_stamp(t_ns)
+    m.header.frame_id = frame_id
+    m.name = list(names)
+    m.position = [float(p) for p in positions]
+    return m
+
+
+def joint_value(msg, name: str) -> float | None:
+    """Position of joint ``name`` in a JointState, or None if absent/malformed."""
+    try:
+        return float(msg.position[list(msg.name).index(name)])
+    except (ValueError, IndexError):
+        return None
