@@ -39,6 +39,8 @@ def register(sub) -> None:
     p.add_argument("--rate", type=float, default=1.0, help="real-time mode: plant s per wall s (default 1)")
     p.add_argument("--llrf-model", choices=LLRF_MODELS, help="override the scenario's LLRF model")
     p.add_argument("--plant-params", help="plant parameter YAML (default: the scenario's)")
+    p.add_argument("--mpc-variant", choices=["paper", "offset_free", "offset_free_ff"],
+                   help="MPC variant (default: config/mpc.yaml's)")
     p.add_argument("--model-params", help="parameter YAML of the controller's model (mpc; default: plant's)")
     p.add_argument("--metrics-json", help="write the control-quality figures here")
     p.add_argument("--no-plot", action="store_true", help="do not write RUN_DIR/run.png")
@@ -88,7 +90,7 @@ def run_sim(args) -> int:
         cparams = {"use_sim_time": True, "stats_file": stats["controller"]}
         if args.controller == "mpc":
             model = args.model_params or args.plant_params
-            cparams.update({"scenario": scenario_path,
+            cparams.update({"scenario": scenario_path, "variant": args.mpc_variant or "",
                             "model_params_file": str(Path(model).resolve()) if model else ""})
         params[f"{args.controller}_controller"] = cparams
     params_file = run_dir / "params.yaml"
@@ -110,12 +112,19 @@ def run_sim(args) -> int:
             launcher.start(ctrl, CONTROLLER_MODULES[args.controller])
         launcher.start("plant_sim", "rfgun_ros.nodes.plant_sim")
         watcher = GraphWatcher()
-        plant_topics = [t.name for t in topics.TOPICS if t.publisher == "plant_sim"]
-        exp_subs = {t: {"mcap_recorder"} for t in plant_topics}
-        exp_subs[topics.TRUTH_T_G] = {"mcap_recorder", "llrf_emulator"}
+        # the recorder must hold a subscription on every topic of the graph before tick 0
+        graph_topics = [t.name for t in topics.TOPICS
+                        if t.name != topics.MPC_PREDICTION or args.controller == "mpc"]
+        if args.controller == "none":
+            graph_topics.remove(topics.VALVE_COMMAND)
+        exp_subs = {t: {"mcap_recorder"} for t in graph_topics}
+        # every documented subscriber of a running node is there (topics.TOPICS)
+        running = {"plant_sim", "llrf_emulator", "mcap_recorder"} | ({ctrl} if ctrl else set())
+        for t in topics.TOPICS:
+            if t.name in exp_subs:
+                exp_subs[t.name] |= set(t.subscribers) & running
         exp_pubs = {topics.FORWARD_POWER: {"llrf_emulator"}}
         if ctrl:
-            exp_subs[topics.SENSOR_TOPICS["t_g"]] = {"mcap_recorder", ctrl}
             exp_pubs[topics.VALVE_COMMAND] = {ctrl}
         deadline = time.monotonic() + args.startup_timeout
         while True:

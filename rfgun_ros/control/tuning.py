@@ -24,9 +24,9 @@ from rfgun_ros.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
-KP_GRID = (0.01, 0.02, 0.04, 0.06, 0.08, 0.12, 0.16, 0.24)      # valve fraction per K
-TI_GRID = (15.0, 30.0, 60.0, 120.0, 240.0)                        # s
-TD_GRID = (0.0, 4.0, 8.0, 16.0)                                   # s
+KP_GRID = (0.05, 0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)                   # valve fraction per K
+TI_GRID = (10.0, 20.0, 40.0, 80.0, 160.0)                         # s
+TD_GRID = (0.0, 4.0, 8.0, 12.0)                                  # s
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,9 @@ TRUE_MISMATCH = {
     "heater_max_power_W": 0.95,
     "tank_volume_m3": 1.20,
     "valve_time_constant_s": 1.30,
+    # not identifiable from temperatures (acts only when the amplitude loop saturates); a larger
+    # headroom (+-67 mK instead of +-38 mK) keeps the PI loop of the data runs off the cold branch
+    "klystron_max_power_W": 2.0,
 }
 
 
@@ -56,8 +59,8 @@ class GenerationSpec:
     duration_s: float
     seed: int
     noise_std_K: float = 0.001
-    move_amplitude: float = 0.0015
-    trips: int = 2
+    move_amplitude: float = 0.0002
+    trips: int = 0
     mismatch: tuple[tuple[str, float], ...] = tuple(sorted(TRUE_MISMATCH.items()))
 
 
@@ -73,31 +76,37 @@ def _scenario(spec: GenerationSpec) -> Scenario:
     rng = np.random.default_rng(spec.seed)
     nom = load_nominal()
     dur = spec.duration_s
-    # forward power steps (W): a new level every 20-50 min, +-3-5 % of nominal
+    # forward power (W): steps up by 3-5 % of nominal, back down by 10-min ramps (a step down of
+    # more than ~300 W cools the gun past the klystron headroom of 38 mK -> cold-side runaway)
     pf = [{"type": "constant", "value": nom.forward_power_W}]
-    t, level = rng.uniform(600, 1200), 0.0
-    while t < dur - 600:
-        new = float(rng.choice([-1, 1]) * rng.uniform(0.03, 0.05) * nom.forward_power_W) if level == 0 else 0.0
-        pf.append({"type": "step", "time_s": float(round(t)), "amplitude": new - level})
-        level = new
-        t += rng.uniform(1200, 3000)
+    t = rng.uniform(600, 1200)
+    while t < dur - 1800:
+        amp = float(rng.uniform(0.002, 0.003) * nom.forward_power_W)
+        pf.append({"type": "step", "time_s": float(round(t)), "amplitude": amp})
+        t_down = t + rng.uniform(900, 1800)
+        pf.append({"type": "ramp", "start_s": float(round(t_down)), "end_s": float(round(t_down)) + 600.0,
+                   "amplitude": -amp})
+        t = t_down + 600.0 + rng.uniform(600, 1500)
     # heater steps +-0.05
     ht = [{"type": "constant", "value": nom.heater_fraction}]
     t, level = rng.uniform(900, 1800), 0.0
     while t < dur - 600:
-        new = float(rng.choice([-0.05, 0.05])) if level == 0 else 0.0
+        new = float(rng.choice([-0.01, 0.01])) if level == 0 else 0.0
         ht.append({"type": "step", "time_s": float(round(t)), "amplitude": new - level})
         level = new
         t += rng.uniform(1200, 2400)
     # cold water: slow drift + random walk + one step
     cw = [{"type": "constant", "value": nom.cold_water_degC},
           {"type": "sine", "amplitude": 0.3, "period_s": 6 * 3600.0, "phase_s": float(rng.uniform(0, 6 * 3600))},
-          {"type": "random_walk", "std_per_sqrt_s": 2.0e-3, "seed": int(rng.integers(0, 2**31))},
-          {"type": "step", "time_s": float(round(rng.uniform(0.3, 0.7) * dur)), "amplitude": 0.3}]
+          {"type": "random_walk", "std_per_sqrt_s": 2.0e-4, "seed": int(rng.integers(0, 2**31))},
+          {"type": "ramp", "start_s": float(round(0.4 * dur)), "end_s": float(round(0.4 * dur)) + 1800.0,
+           "amplitude": 0.1}]
+    # trips: single missed RF pulses (0.1 s); a longer trip leaves the model gun on the cold
+    # branch of eq. (19), from which the RF cannot reheat it (docs/identification.md)
     trips = []
     for i in range(spec.trips):
-        a = float(round((i + 1) * dur / (spec.trips + 1) + rng.uniform(-300, 300)))
-        trips.append([a, a + float(rng.integers(2, 6))])
+        a = float(round((i + 1) * dur / (spec.trips + 1) + rng.uniform(-300, 300))) + 0.5
+        trips.append([a, a + 0.1])
     doc = {
         "format": "rfgun_ros/scenario/1", "name": f"identification-{spec.name}",
         "description": f"FLASH-like identification data set {spec.name} (rfgun_ros.estimation.generate)",
@@ -112,7 +121,7 @@ class TestMoveController:
     """PI valve control plus a seeded sequence of small valve offsets (test moves)."""
 
     def __init__(self, spec: GenerationSpec):
-        self.pid = PidController(PidGains())
+        self.pid = PidController(PidGains(kp_per_K=0.5, ti_s=600.0))  # stable with 1 mK noise
         rng = np.random.default_rng(spec.seed + 1000)
         n = int(spec.duration_s) + 1
         moves = np.zeros(n)

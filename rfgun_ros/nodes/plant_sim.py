@@ -67,6 +67,7 @@ class PlantSim(ParamNode):
         self.create_service(Trigger, "~/start", self._on_start)
         self.variance = sc.sensor_noise_std_K ** 2
         self.started = False
+        self.start_requested = False
         self.current = None           # Measurement of the tick being answered
         self.answer_valve = None
         self.answer_pfor = None
@@ -86,11 +87,16 @@ class PlantSim(ParamNode):
 
     # ---- start -------------------------------------------------------------------------------
     def _on_start(self, request, response):
-        if not self.started:
-            self._start()
+        self.start_requested = True
         response.success = True
-        response.message = f"started at tick {self.runner.k}"
+        response.message = "starting once every subscription in the graph is matched"
         return response
+
+    def _matched(self) -> bool:
+        """Every subscription the graph shows on our topics is matched to our publisher (DDS
+        discovery finishes after the graph shows a node; messages before that would be lost)."""
+        pubs = [self.pub_clock, self.pub_sp, self.pub_truth, self.pub_act, *self.pub_sensor.values()]
+        return all(p.get_subscription_count() >= self.count_subscribers(p.topic_name) for p in pubs)
 
     def _ready(self) -> bool:
         if self.p("require_controller") and self.count_publishers(topics.VALVE_COMMAND) < 1:
@@ -111,7 +117,7 @@ class PlantSim(ParamNode):
     def _supervise(self) -> None:
         now = time.monotonic()
         if not self.started:
-            if self.p("autostart") and self._ready():
+            if (self.p("autostart") or self.start_requested) and self._ready() and self._matched():
                 self._start()
             return
         if self.done:

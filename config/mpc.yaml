@@ -1,0 +1,61 @@
+# MPC tuning (rfgun_ros.control.config.load_mpc_config). The paper (Sec. 5.2) gives no values;
+# each one is chosen here on the model and justified in its comment. Units in the key names:
+# q is per mK^2 of T_g error, r per (0.001 of valve stroke)^2 of move (eqs. (45), (48), (49)).
+# The closed-loop numbers behind these choices: docs/results.md (`rfgun results`).
+format: rfgun_ros/mpc/1
+variant: offset_free_ff        # the variant the node runs by default: the best one in docs/results.md
+sample_time_s: 1.0             # s: the plant publishes at ~1 s (Sec. 4) and the fastest relevant
+                               # dynamics (valve lag 3 s, pipe water ~3 s, gun 13 s) are >= 3 samples
+horizons:
+  prediction: 60               # H_p = 60 samples = 60 s: ~4.5 gun time constants (13 s) plus the valve
+                               # and pipe lags, long enough that the step response of T_g to the valve
+                               # has settled on its fast path; the 30 s recirculation delay is inside.
+                               # 120 s gave no better closed loop (tried) and costs more per step.
+  control: 5                   # H_u = 5 moves: the fast path needs a move plus a correction within
+                               # the valve lag; more moves changed the closed loop by < 0.1 mK (tried)
+weights:
+  q_per_mK2: 1.0               # q: only T_g is weighted (eq. (48)); sets the scale, r is relative
+  r_per_permille2: 0.1         # r: a 1 permille move costs as much as 0.3 mK of error for one sample.
+                               # r = 1 reacts too slowly to an RF step (T_g leaves +-10 mK and the
+                               # detuned LLRF then drives the gun into the cold-side fold); smaller r
+                               # turns the 1 mK sensor noise into more valve travel
+constraints:
+  valve_min: 0.0               # eq. (46): 0 <= alpha_v <= 1
+  valve_max: 1.0
+  max_move_per_step: null      # no rate limit: the valve actuator itself is the 3 s lag (eq. (29))
+estimator:
+  sensor_noise_K: 0.001        # K: PT100 four-wire noise of about 1 mK (scenario files)
+  state_noise_K: 1.0e-5        # K per sample: model error on the temperatures; small, so the filter
+                               # trusts the model dynamics and puts the unexplained part into d
+  disturbance_noise:           # random-walk std per sample of each disturbance state
+    T_cw: 0.01                 # K: the cold water can jump (valve of the reservoir side); T_4 sees it
+                               # at once, this lets the estimate follow within a few samples
+    Q_gun: 10.0                # W: RF power / LLRF changes; 300 W are picked up in ~10 s. 5 W is
+                               # slow for an RF step, 20-50 W doubles the noise-driven valve travel
+    Q_heater: 5.0              # W: heater power error; slow
+    bias_T_1: 1.0e-5           # K: sensor offsets drift slowly (absorb steady model mismatch)
+    bias_T_2: 1.0e-5           # K
+solver:
+  eps_abs: 1.0e-6              # OSQP tolerances in the scaled units (mK, permille): 1e-6 is far
+  eps_rel: 1.0e-6              # below anything physical, still ~10-30 iterations warm-started
+  max_iter: 4000
+  polishing: false             # polishing prints to stdout in osqp 1.x and is not needed at 1e-6
+variants:
+  paper:                       # exactly the paper's formulation (Sec. 5): no integral action
+    model_llrf: fit            # the LLRF fit (40) linearized, as in eqs. (41)-(44)
+    model_delays: false        # the paper drops the transport delays
+    disturbances: []           # no disturbance model: a cold-water change leaves an offset (Sec. 5.2)
+    feedforward_cold_water: false   # T_cw held at the operating point, eq. (37)
+  offset_free:
+    model_llrf: fit            # the paper's controller model; the plant's physical LLRF keeps P_diss
+                               # constant instead -- the disturbance model absorbs that mismatch
+    model_delays: true         # exact delays (30 s to the heater, 10 s to T_2) as 30 shift registers
+    # five disturbances for five measured outputs (offset-free condition: n_d = n_y and
+    # rank [[I - A, -B_d], [C, C_d]] = n + n_d, checked in test_control_observer.py)
+    disturbances: [T_cw, Q_gun, Q_heater, bias_T_1, bias_T_2]
+    feedforward_cold_water: false
+  offset_free_ff:
+    model_llrf: fit
+    model_delays: true
+    disturbances: [T_cw, Q_gun, Q_heater, bias_T_1, bias_T_2]
+    feedforward_cold_water: true    # the measured T_cw (Fig. 3) as a known input over the horizon

@@ -1,0 +1,79 @@
+"""mpc_controller: the linear MPC of Sec. 5 (eqs. (41)-(49)), offset-free, on the valve.
+
+Same topics as pid_controller: all sensors, set point and the applied actuators in, the valve
+command out (stamped with the measurement it answers). The math is
+rfgun_ros.control.mpc.MpcController (OSQP, built once, warm-started); this node only adapts it.
+It starts bumplessly from the applied valve, publishes its predicted T_g over the horizon on
+/rfgun/mpc/predicted_t_g and its health (solver status, solve time, iterations, saturation,
+estimated disturbances) on /diagnostics. A failed solve holds the applied valve and is
+reported; it never raises out of the node.
+"""
+from __future__ import annotations
+
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from rfgun_ros import topics
+from rfgun_ros.control.config import VARIANTS, load_mpc_config
+from rfgun_ros.control.mpc import MpcController
+from rfgun_ros.model.parameters import load_nominal, load_plant_params
+from rfgun_ros.nodes.common import ERROR, OK, WARN, ControllerNode, Param, one_of, positive, run
+from rfgun_ros.scenario import load_scenario
+
+
+class MpcControllerNode(ControllerNode):
+    REQUIRED = ("t_g", "t_1", "t_2", "t_3", "t_4", "t_cw", "setpoint", "actuators")
+    PARAMS = {
+        "tuning_file": Param("", "MPC tuning YAML ('' = shipped config/mpc.yaml)", read_only=True),
+        "variant": Param("", "'' = the tuning file's, or one of " + ", ".join(VARIANTS),
+                         one_of("", *VARIANTS), read_only=True),
+        "model_params_file": Param("", "plant parameter YAML of the controller's model "
+                                   "('' = the scenario's parameter file, or the nominal one)", read_only=True),
+        "scenario": Param("", "scenario whose parameter file is the model ('' = nominal)", read_only=True),
+        "diagnostics_period_s": Param(10.0, "plant s between diagnostics messages", positive),
+        "stats_file": Param("", "write publish counts here (JSON) at exit"),
+    }
+
+    def __init__(self):
+        super().__init__("mpc_controller")
+        self.cfg = load_mpc_config(self.p("tuning_file") or None, variant=self.p("variant") or None)
+        if self.p("model_params_file"):
+            self.model_params = load_plant_params(self.p("model_params_file"))
+        elif self.p("scenario"):
+            self.model_params = load_scenario(self.p("scenario")).model_params()
+        else:
+            self.model_params = load_nominal()
+        self.pub_pred = self.create_publisher(Float64MultiArray, topics.MPC_PREDICTION,
+                                              topics.topic_qos(topics.MPC_PREDICTION))
+        self.get_logger().info(f"MPC variant {self.cfg.variant}: Hp {self.cfg.prediction_horizon}, "
+                               f"Hu {self.cfg.control_horizon}, Ts {self.cfg.sample_time_s} s")
+
+    def make_controller(self):
+        return MpcController(self.cfg, self.model_params)
+
+    def after_update(self, t_ns, m, cmd) -> None:
+        info = self.controller.last_info
+        if info.predicted_t_g_degC is not None:
+            msg = Float64MultiArray()
+            msg.layout.dim = [MultiArrayDimension(label=f"t_g_degC@t_ns={t_ns}", size=len(info.predicted_t_g_degC),
+                                                  stride=len(info.predicted_t_g_degC))]
+            msg.data = [float(v) for v in info.predicted_t_g_degC]
+            self.publish(self.pub_pred, msg)
+        if t_ns < self.next_diag_ns and info.ok:
+            return
+        self.next_diag_ns = t_ns + topics.seconds_to_ns(self.p("diagnostics_period_s"))
+        level = OK if info.ok and not info.saturated else (WARN if info.ok else ERROR)
+        values = {"status": info.status, "solve_time_ms": f"{info.solve_time_s * 1e3:.4f}",
+                  "step_time_ms": f"{info.step_time_s * 1e3:.4f}", "iterations": info.iterations,
+                  "saturated": info.saturated, "failures": info.failures, "valve_command": f"{cmd:.6f}",
+                  "variant": self.cfg.variant}
+        values.update({f"disturbance_{k}": f"{v:.6g}" for k, v in info.disturbances.items()})
+        self.publish_diagnostics(t_ns, level, "running" if level == OK else
+                                 ("saturated" if info.ok else "solver failed: holding valve"), values)
+
+
+def main(args=None) -> int:
+    return run(MpcControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,203 @@
+"""Topic-level tests of the node graph: real processes, real DDS on loopback, own ROS_DOMAIN_ID.
+
+Each test runs ``rfgun sim`` (or the launcher directly) on a short scenario written to tmp_path.
+Independent answers: the in-process loop (rfgun_ros.loop.run_closed_loop) runs the same ticks in
+the same order as the lockstep protocol, so the recorded values must equal it exactly; message
+counts are compared with the counts each publisher wrote at exit.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rfgun_ros import topics
+from rfgun_ros.bag import bag_info, read_messages
+from rfgun_ros.control.pid import PidController, PidGains
+from rfgun_ros.loop import run_closed_loop
+from rfgun_ros.runlog import read_run
+from rfgun_ros.scenario import load_scenario
+
+pytestmark = pytest.mark.integration
+
+SIM_TIMEOUT_S = 240
+
+
+def _scenario(tmp_path: Path, duration_s=240, step_s=60.0, amplitude=0.1, seed=5, name="it") -> Path:
+    doc = {"format": "rfgun_ros/scenario/1", "name": name, "duration_s": duration_s, "control_period_s": 1.0,
+           "seed": seed, "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
+           "cold_water_degC": [{"type": "constant", "value": 40.0},
+                               {"type": "step", "time_s": step_s, "amplitude": amplitude}]}
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    return p
+
+
+def _sim(env, scenario: Path, run_dir: Path, *extra: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "rfgun_ros.cli", "sim", str(scenario), "--controller", "pid",
+           "--run-dir", str(run_dir), "--no-plot", "--metrics-json", str(run_dir / "metrics.json"), *extra]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=SIM_TIMEOUT_S)
+    assert res.returncode == 0, f"rfgun sim failed ({res.returncode}):\n{res.stdout}\n{res.stderr}"
+    return res
+
+
+def _data_values(bag: Path) -> dict[str, list[tuple]]:
+    """Per data topic, the (stamp, values) sequence recorded (order of the bag)."""
+    out: dict[str, list[tuple]] = {}
+    wanted = [t.name for t in topics.TOPICS if t.name not in (topics.DIAGNOSTICS,)]
+    for topic, _type, _t, msg in read_messages(str(bag), topics=wanted):
+        if topic == topics.CLOCK:
+            key = (msg.clock.sec, msg.clock.nanosec)
+            val = ()
+        else:
+            key = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+            val = (msg.temperature,) if hasattr(msg, "temperature") else tuple(msg.position)
+        out.setdefault(topic, []).append((key, val))
+    return out
+
+
+def _in_process(scenario: Path):
+    sc = load_scenario(scenario)
+    return run_closed_loop(sc, PidController(PidGains()))
+
+
+def _stats(run_dir: Path, node: str) -> dict:
+    return json.loads((run_dir / f"{node}.stats.json").read_text())
+
+
+def test_lockstep_exact_counts_values_and_determinism(tmp_path, ros_env):
+    scn = _scenario(tmp_path)
+    runs = [tmp_path / "run_a", tmp_path / "run_b"]
+    for d in runs:
+        _sim(ros_env, scn, d)
+    bag = runs[0] / "run.mcap"
+    n_ticks = load_scenario(scn).n_ticks
+
+    # exact counts: bag == what each publisher says it published
+    info = bag_info(str(bag))
+    assert info["complete"]
+    recorded = {t: v["count"] for t, v in info["topics"].items()}
+    published: dict[str, int] = {}
+    for node in ("plant_sim", "llrf_emulator", "controller"):
+        for t, n in _stats(runs[0], node)["published"].items():
+            published[t] = published.get(t, 0) + n
+    for t, n in published.items():
+        if t == topics.DIAGNOSTICS:
+            continue  # the recorder's own diagnostics add to this topic
+        assert recorded.get(t) == n, f"{t}: recorded {recorded.get(t)} != published {n}"
+    assert recorded[topics.VALVE_COMMAND] == n_ticks
+    assert recorded[topics.FORWARD_POWER] == n_ticks
+    assert recorded[topics.SENSOR_TOPICS["t_g"]] == n_ticks
+
+    # values: the recorded true T_g and valve commands equal the in-process loop exactly
+    ref = _in_process(scn)
+    series = read_run(bag)
+    np.testing.assert_array_equal(series.t_g_true, ref.t_g_true)
+    np.testing.assert_array_equal(series.valve_command, ref.valve)
+    np.testing.assert_array_equal(series.p_for_W, ref.p_for_W)
+
+    # determinism: the second run recorded identical values on every data topic
+    a, b = _data_values(bag), _data_values(runs[1] / "run.mcap")
+    assert a.keys() == b.keys()
+    for t in a:
+        assert a[t] == b[t], f"{t} differs between two lockstep runs"
+
+    # the PID holds the true T_g near the set point after the cold-water step
+    m = json.loads((runs[0] / "metrics.json").read_text())
+    assert m["samples"] == n_ticks
+    tail = np.abs(series.t_g_true[-60:] - series.setpoint[-60:])
+    assert np.max(tail) < 5e-3, f"PID did not settle: max |T_g - SP| over the last minute {np.max(tail)} K"
+
+
+def test_realtime_matches_lockstep(tmp_path, ros_env):
+    """Real time at 20x: identical to the lockstep trajectory (tolerance 1e-9 K) when no deadline
+    was missed; the plant counts missed deadlines, and the test requires none."""
+    scn = _scenario(tmp_path, duration_s=60, step_s=20.0, name="rt")
+    run = tmp_path / "rt"
+    _sim(ros_env, scn, run, "--mode", "realtime", "--rate", "20")
+    st = _stats(run, "plant_sim")
+    assert st["missed"] == {"valve_command": 0, "forward_power": 0}
+    ref = _in_process(scn)
+    series = read_run(run / "run.mcap")
+    np.testing.assert_allclose(series.t_g_true, ref.t_g_true, atol=1e-9, rtol=0)
+
+
+def test_graph_has_exactly_the_documented_topics(tmp_path, ros_env):
+    import rclpy
+    from rfgun_ros.launcher import Launcher, write_params
+
+    scn = _scenario(tmp_path, name="graph")
+    params = tmp_path / "params.yaml"
+    write_params(params, {
+        "mcap_recorder": {"output": str(tmp_path / "g.mcap"), "use_sim_time": True},
+        "llrf_emulator": {"scenario": str(scn), "use_sim_time": True},
+        "pid_controller": {"use_sim_time": True},
+        "plant_sim": {"scenario": str(scn), "autostart": False},
+    })
+    la = Launcher(tmp_path, ros_env, params)
+    for name in ("mcap_recorder", "llrf_emulator", "pid_controller", "plant_sim"):
+        la.start(name, f"rfgun_ros.nodes.{name}")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node("graph_probe", context=ctx)
+    try:
+        expected = {t.name: t for t in topics.TOPICS if t.name != topics.MPC_PREDICTION}
+        deadline = time.monotonic() + 30.0
+        while True:
+            names = dict(node.get_topic_names_and_types())
+            ours = {n: ty for n, ty in names.items() if n not in ("/rosout", "/parameter_events")}
+            if set(ours) >= set(expected) or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        assert set(ours) == set(expected), f"unexpected {set(ours) ^ set(expected)}"
+        for n, t in expected.items():
+            assert ours[n] == [t.type_name], n
+            pubs = {i.node_name for i in node.get_publishers_info_by_topic(n)}
+            if t.publisher == "every node":
+                assert pubs == {"mcap_recorder", "llrf_emulator", "pid_controller", "plant_sim"}, n
+            elif "|" in t.publisher:
+                assert pubs == {"pid_controller"}, n
+            else:
+                assert pubs == {t.publisher}, n
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        la.stop()
+
+
+def test_recorder_sigterm_mid_run_leaves_complete_bag(tmp_path, ros_env):
+    from rfgun_ros.launcher import Launcher, write_params
+
+    scn = _scenario(tmp_path, duration_s=3600, name="long")
+    bag = tmp_path / "t.mcap"
+    params = tmp_path / "params.yaml"
+    write_params(params, {
+        "mcap_recorder": {"output": str(bag), "use_sim_time": True},
+        "llrf_emulator": {"scenario": str(scn), "use_sim_time": True},
+        "pid_controller": {"use_sim_time": True},
+        "plant_sim": {"scenario": str(scn), "autostart": True},
+    })
+    la = Launcher(tmp_path, ros_env, params)
+    try:
+        rec = la.start("mcap_recorder", "rfgun_ros.nodes.mcap_recorder")
+        for name in ("llrf_emulator", "pid_controller", "plant_sim"):
+            la.start(name, f"rfgun_ros.nodes.{name}")
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and (not bag.exists() or bag.stat().st_size < 200_000):
+            time.sleep(0.2)
+        assert bag.exists() and bag.stat().st_size >= 200_000, "no data recorded within 60 s"
+        rec.proc.send_signal(signal.SIGTERM)
+        assert rec.proc.wait(timeout=20) == 0
+    finally:
+        la.stop()
+    info = bag_info(str(bag))
+    assert info["complete"], "summary missing: the file was not closed"
+    n = sum(1 for _ in read_messages(str(bag), topics=[topics.TRUTH_T_G]))
+    assert n == info["topics"][topics.TRUTH_T_G]["count"] > 100
