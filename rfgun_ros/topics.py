@@ -86,7 +86,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic(FORWARD_POWER, "sensor_msgs/msg/JointState", "W", "1 per tick (10 RF pulses)", "command", LLRF,
           (PLANT, RECORDER), "average forward power P_for over [t_k, t_k+1) (eq. 36), name forward_power"),
     Topic(VALVE_COMMAND, "sensor_msgs/msg/JointState", "1 (fraction 0..1)", "1 per tick", "command",
-          "pid_controller | mpc_controller", (PLANT, RECORDER),
+          "pid_controller or mpc_controller", (PLANT, RECORDER),
           "cold-water valve command alpha_v answering the measurements stamped t_k"),
     Topic(MPC_PREDICTION, "std_msgs/msg/Float64MultiArray", "degC", "1 per tick", "data", "mpc_controller",
           (RECORDER,), "MPC predicted T_g over the horizon, t_k+1 .. t_k+Hp (one sample per Ts)"),

@@ -162,7 +162,7 @@ def test_graph_has_exactly_the_documented_topics(tmp_path, ros_env):
             pubs = {i.node_name for i in node.get_publishers_info_by_topic(n)}
             if t.publisher == "every node":
                 assert pubs == {"mcap_recorder", "llrf_emulator", "pid_controller", "plant_sim"}, n
-            elif "|" in t.publisher:
+            elif " or " in t.publisher:
                 assert pubs == {"pid_controller"}, n
             else:
                 assert pubs == {t.publisher}, n

@@ -1,0 +1,135 @@
+"""The results table of docs/results.md: every controller on every scenario, in-process.
+
+:func:`run_results` runs PID and the three MPC variants through
+:func:`rfgun_ros.loop.run_closed_loop` (the lockstep order of the node graph) on the scenario set
+and computes :func:`rfgun_ros.metrics.control_quality` on the true T_g;
+:func:`write_results` writes the Markdown table and one PNG per scenario like the paper's
+Fig. 16 (T_g - T_g,SP in mK over time, all controllers). Pure module: no rclpy.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rfgun_ros.control.config import VARIANTS, load_mpc_config, load_pid_gains
+from rfgun_ros.control.mpc import MpcController
+from rfgun_ros.control.pid import PidController
+from rfgun_ros.loop import LoopLog, run_closed_loop
+from rfgun_ros.metrics import BAND_mK, ControlQuality, control_quality
+from rfgun_ros.scenario import Scenario, load_scenario
+
+log = logging.getLogger(__name__)
+
+SCENARIOS = ("cw_step", "cw_drift", "rf_step", "noise", "mismatch")
+CONTROLLERS = ("PID",) + VARIANTS
+
+
+@dataclass
+class RunResult:
+    scenario: str
+    controller: str
+    quality: ControlQuality
+    log: LoopLog
+    wall_s: float
+    mpc_failures: int = 0
+
+
+def disturbance_times(sc: Scenario) -> list[float]:
+    """Times (s) of the steps of the scenario's cold water and forward power (for settling)."""
+    times = []
+    for prof in (sc.cold_water, sc.forward_power):
+        for c in prof.components:
+            if c.kind == "step":
+                times.append(float(c.args["time_s"]))
+            elif c.kind == "ramp":
+                times.append(float(c.args["end_s"]))
+    return sorted(times)
+
+
+def make_controller(name: str, sc: Scenario, mpc_path=None, pid_path=None):
+    if name == "PID":
+        return PidController(load_pid_gains(pid_path))
+    return MpcController(load_mpc_config(mpc_path, variant=name), sc.model_params())
+
+
+def run_results(scenarios=SCENARIOS, controllers=CONTROLLERS, *, mpc_path=None, pid_path=None) -> list[RunResult]:
+    out = []
+    for sname in scenarios:
+        sc = load_scenario(sname)
+        for cname in controllers:
+            ctrl = make_controller(cname, sc, mpc_path, pid_path)
+            t0 = time.perf_counter()
+            lg = run_closed_loop(sc, ctrl)
+            wall = time.perf_counter() - t0
+            q = control_quality(lg.t_s, lg.t_g_true, lg.setpoint, lg.valve, disturbance_times_s=disturbance_times(sc))
+            fails = getattr(getattr(ctrl, "last_info", None), "failures", 0)
+            log.info("%s / %s: %s (%.1f s)", sname, cname, q.summary(), wall)
+            out.append(RunResult(sname, cname, q, lg, wall, fails))
+    return out
+
+
+def _fmt_settle(s: float) -> str:
+    return "never" if not np.isfinite(s) else f"{s:.0f}"
+
+
+def markdown_table(results: list[RunResult]) -> str:
+    lines = ["| scenario | controller | RMS mK | peak mK | inside +-10 mK % | settling s | valve travel | MPC failed solves |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in results:
+        q = r.quality
+        lines.append(f"| {r.scenario} | {r.controller} | {q.rms_mK:.3f} | {q.peak_mK:.2f} | {q.inside_band_pct:.2f} | "
+                     f"{_fmt_settle(q.settling_time_s)} | {q.valve_travel:.3f} | "
+                     f"{'-' if r.controller == 'PID' else r.mpc_failures} |")
+    return "\n".join(lines)
+
+
+def plot_scenario(results: list[RunResult], scenario: str, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 4.2))
+    for r in results:
+        if r.scenario != scenario:
+            continue
+        e = (r.log.t_g_true - r.log.setpoint) * 1e3
+        ax.plot(r.log.t_s / 60.0, np.clip(e, -60, 60), lw=0.8, label=r.controller)
+    ax.axhspan(-BAND_mK, BAND_mK, color="0.9", zorder=0)
+    ax.set_xlabel("time / min")
+    ax.set_ylabel("T_g - T_g,SP / mK (clipped at +-60)")
+    ax.set_title(f"{scenario}: gun temperature deviation (true T_g), cf. Fig. 16")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_results(results: list[RunResult], md_path: Path, img_dir: Path, command: str) -> None:
+    img_dir.mkdir(parents=True, exist_ok=True)
+    scen = list(dict.fromkeys(r.scenario for r in results))
+    for s in scen:
+        plot_scenario(results, s, img_dir / f"results_{s}.png")
+    rel = Path(img_dir.name) if img_dir.parent == md_path.parent else img_dir
+    parts = [
+        "# Closed-loop results",
+        "",
+        f"Produced by `{command}` (in-process, `rfgun_ros.loop.run_closed_loop`, the lockstep order of the",
+        "node graph; true plant = nonlinear model with the physical LLRF amplitude loop and the scenario's",
+        "mismatch; controllers' model = the parameter file). Figures of merit from `rfgun_ros.metrics` on the",
+        "**true** T_g: RMS and peak of |T_g - T_g,SP|, share of samples inside +-10 mK, settling time after the",
+        "last disturbance into +-1 mK (`never` = still leaves +-1 mK at the end, e.g. from noise), valve travel",
+        "= sum |Delta alpha_v|. Controllers: PID (config/pid.yaml), MPC `paper` / `offset_free` /",
+        "`offset_free_ff` (config/mpc.yaml). Scenarios: config/scenarios/<name>.yaml.",
+        "",
+        markdown_table(results),
+        "",
+    ]
+    for s in scen:
+        parts += [f"![{s}]({rel / f'results_{s}.png'})", ""]
+    md_path.parent.mkdir(parents=True, exist_ok=True)
+    md_path.write_text("\n".join(parts), encoding="utf-8")
