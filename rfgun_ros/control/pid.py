@@ -17,11 +17,11 @@ from rfgun_ros.errors import ConfigError
 
 @dataclass(frozen=True)
 class PidGains:
-    kp_per_K: float = 4.0          # valve fraction per K of error
-    ti_s: float = 400.0            # integral time, s
-    td_s: float = 0.0              # derivative time, s (0 = PI)
+    kp_per_K: float = 1.5          # valve fraction per K of error (tuned: config/pid.yaml)
+    ti_s: float = 10.0             # integral time, s
+    td_s: float = 4.0              # derivative time, s (0 = PI)
     derivative_filter_n: float = 10.0
-    tracking_time_s: float = 60.0  # anti-windup back-calculation time constant, s
+    tracking_time_s: float = 20.0  # anti-windup back-calculation time constant, s
     u_min: float = 0.0
     u_max: float = 1.0
     period_s: float = 1.0

@@ -87,6 +87,30 @@ def markdown_table(results: list[RunResult]) -> str:
     return "\n".join(lines)
 
 
+def goal_check(results: list[RunResult]) -> list[str]:
+    """Lines comparing the best MPC (lowest peak) per scenario with PID and `paper` (computed)."""
+    out = ["## Goal check (computed from the table)", "",
+           "Goal: the best MPC inside +-10 mK all the time, RMS <= 1 mK, peak <= 1/3 of the PID's and",
+           "<= 1/2 of the `paper` variant's.", ""]
+    for s in dict.fromkeys(r.scenario for r in results):
+        rs = {r.controller: r.quality for r in results if r.scenario == s}
+        mpcs = {k: v for k, v in rs.items() if k in ("offset_free", "offset_free_ff")}
+        if not mpcs:
+            continue
+        best = min(mpcs, key=lambda k: mpcs[k].peak_mK)
+        b = mpcs[best]
+        checks = [f"inside band {b.inside_band_pct:.1f} % ({'ok' if b.inside_band_pct >= 100.0 else 'NOT met'})",
+                  f"RMS {b.rms_mK:.2f} mK ({'ok' if b.rms_mK <= 1.0 else 'NOT met'})"]
+        if "PID" in rs:
+            ratio = b.peak_mK / rs["PID"].peak_mK
+            checks.append(f"peak/PID peak {ratio:.2f} ({'ok' if ratio <= 1 / 3 else 'NOT met'})")
+        if "paper" in rs:
+            ratio = b.peak_mK / rs["paper"].peak_mK
+            checks.append(f"peak/paper peak {ratio:.3f} ({'ok' if ratio <= 0.5 else 'NOT met'})")
+        out.append(f"- **{s}**, best MPC `{best}`: " + "; ".join(checks))
+    return out
+
+
 def plot_scenario(results: list[RunResult], scenario: str, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -129,6 +153,7 @@ def write_results(results: list[RunResult], md_path: Path, img_dir: Path, comman
         markdown_table(results),
         "",
     ]
+    parts += goal_check(results) + [""]
     for s in scen:
         parts += [f"![{s}]({rel / f'results_{s}.png'})", ""]
     md_path.parent.mkdir(parents=True, exist_ok=True)

@@ -76,6 +76,7 @@ class PlantSim(ParamNode):
         self.wait_since = 0.0
         self.missed = {"valve_command": 0, "forward_power": 0}
         self.resent = 0
+        self.missed_ticks: list = []
         self.next_diag_ns = 0
         self.t_wall0 = 0.0
         self.done_since = None
@@ -109,10 +110,11 @@ class PlantSim(ParamNode):
         self.started = True
         self.t_wall0 = time.monotonic()
         self.get_logger().info("start")
-        if self.p("mode") == "realtime":
-            period = self.scenario.control_period_s / self.p("rate_factor")
-            self.rt_timer = self.create_timer(period, self._on_rt_tick)
-        self._publish_tick()
+        self._publish_tick()   # real time: the wall clock starts once tick 0 is answered (warm-up)
+
+    def _start_wall_clock(self) -> None:
+        period = self.scenario.control_period_s / self.p("rate_factor")
+        self.rt_timer = self.create_timer(period, self._on_rt_tick)
 
     def _supervise(self) -> None:
         now = time.monotonic()
@@ -162,8 +164,7 @@ class PlantSim(ParamNode):
         self.wait_since = time.monotonic()
         self._publish_measurements(m)
         self._diagnostics()
-        if self.p("mode") == "lockstep":
-            self._try_advance()
+        self._try_advance()
 
     def _missing(self) -> list[str]:
         out = []
@@ -180,8 +181,7 @@ class PlantSim(ParamNode):
         if v is None:
             return
         self.answer_valve = v
-        if self.p("mode") == "lockstep":
-            self._try_advance()
+        self._try_advance()
 
     def _on_pfor(self, msg: JointState) -> None:
         if self.current is None or topics.stamp_to_ns(msg.header.stamp) != self._t_ns():
@@ -190,18 +190,23 @@ class PlantSim(ParamNode):
         if v is None:
             return
         self.answer_pfor = v
-        if self.p("mode") == "lockstep":
-            self._try_advance()
+        self._try_advance()
 
     def _try_advance(self) -> None:
-        if self.current is not None and not self._missing():
+        if self.current is None or self._missing():
+            return
+        if self.p("mode") == "lockstep":
             self._advance()
+        elif self.rt_timer is None:
+            self._start_wall_clock()
 
     def _on_rt_tick(self) -> None:
-        if self.current is None or self.done:
+        if self.current is None or self.done or self.runner.done:
             return
         for name in self._missing():
             self.missed[name] += 1
+            if len(self.missed_ticks) < 50:
+                self.missed_ticks.append([name, self.runner.k])
         self._advance()
 
     def _advance(self) -> None:
@@ -248,7 +253,7 @@ class PlantSim(ParamNode):
             "missed_forward_power": self.missed["forward_power"], "resent_ticks": self.resent})
 
     def shutdown_hook(self) -> None:
-        self.write_stats(self.p("stats_file"), {"ticks": self.runner.k, "missed": self.missed,
+        self.write_stats(self.p("stats_file"), {"ticks": self.runner.k, "missed": self.missed, "missed_ticks": self.missed_ticks,
                                                 "resent": self.resent})
 
 

@@ -91,11 +91,19 @@ def test_control_shift_register_delays_match_nonlinear_simulator(params):
     sim = Simulator(plant, op.state, step_s=0.5)
     n = 400
     du = 1e-3
-    u = list(op.inputs)
-    u[3] = op.valve + du
-    res = sim.run(np.tile(u, (n, 1)), 1.0)
-    tg_nl = res.outputs[1:, 0] - op.state[0]
-    t2_nl = res.outputs[1:, 2] - op.outputs[2]
+    tg_nl, t2_nl = [], []
+    for _ in range(n):
+        # physical LLRF: forward power for the detuning at the tick start, |V_cav| held, so
+        # P_diss stays P_for,0 (eq. (15)); the linear model with llrf='constant_power' assumes that
+        tp = params.detuning_coeff_per_K * (sim.x[0] - op.inputs[0])
+        u = list(op.inputs)
+        u[1] = op.inputs[1] * (1 + tp * tp)
+        u[3] = op.valve + du
+        sim.step(u, 1.0, detune_degC=sim.x[0])
+        y = sim.outputs(u)
+        tg_nl.append(y[0] - op.outputs[0])
+        t2_nl.append(y[2] - op.outputs[2])
+    tg_nl, t2_nl = np.array(tg_nl), np.array(t2_nl)
     errs = {}
     for delays in (True, False):
         dm = discretize(lin, 1.0, delays=delays)
@@ -107,7 +115,7 @@ def test_control_shift_register_delays_match_nonlinear_simulator(params):
         y = np.array(y)
         errs[delays] = (np.max(np.abs(y[:, 0] - tg_nl)), np.max(np.abs(y[:, 2] - t2_nl)))
     amp = np.max(np.abs(tg_nl))
-    assert amp > 0.01                          # tens of mK for 0.001: a real response
+    assert amp > 0.02                          # tens of mK for 0.001: a real response
     assert errs[True][0] < 0.01 * amp          # within 1 % with the delays
     assert errs[True][0] < 0.3 * errs[False][0]
     assert errs[True][1] < 0.3 * errs[False][1]  # the sensor T_2 = T_1(t - T_d21) especially

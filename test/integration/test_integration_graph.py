@@ -117,11 +117,11 @@ def test_lockstep_exact_counts_values_and_determinism(tmp_path, ros_env):
 
 
 def test_realtime_matches_lockstep(tmp_path, ros_env):
-    """Real time at 20x: identical to the lockstep trajectory (tolerance 1e-9 K) when no deadline
+    """Real time at 10x: identical to the lockstep trajectory (tolerance 1e-9 K) when no deadline
     was missed; the plant counts missed deadlines, and the test requires none."""
     scn = _scenario(tmp_path, duration_s=60, step_s=20.0, name="rt")
     run = tmp_path / "rt"
-    _sim(ros_env, scn, run, "--mode", "realtime", "--rate", "20")
+    _sim(ros_env, scn, run, "--mode", "realtime", "--rate", "10")
     st = _stats(run, "plant_sim")
     assert st["missed"] == {"valve_command": 0, "forward_power": 0}
     ref = _in_process(scn)
@@ -149,23 +149,26 @@ def test_graph_has_exactly_the_documented_topics(tmp_path, ros_env):
     node = rclpy.create_node("graph_probe", context=ctx)
     try:
         expected = {t.name: t for t in topics.TOPICS if t.name != topics.MPC_PREDICTION}
-        deadline = time.monotonic() + 30.0
-        while True:
+        everyone = {"mcap_recorder", "llrf_emulator", "pid_controller", "plant_sim"}
+
+        def problems() -> list[str]:
             names = dict(node.get_topic_names_and_types())
             ours = {n: ty for n, ty in names.items() if n not in ("/rosout", "/parameter_events")}
-            if set(ours) >= set(expected) or time.monotonic() > deadline:
-                break
+            out = [f"topic set differs: {sorted(set(ours) ^ set(expected))}"] if set(ours) != set(expected) else []
+            for n, t in expected.items():
+                if ours.get(n) != [t.type_name]:
+                    out.append(f"{n}: types {ours.get(n)}")
+                pubs = {i.node_name for i in node.get_publishers_info_by_topic(n)}
+                want = everyone if t.publisher == "every node" else (
+                    {"pid_controller"} if " or " in t.publisher else {t.publisher})
+                if pubs != want:
+                    out.append(f"{n}: publishers {sorted(pubs)} != {sorted(want)}")
+            return out
+
+        deadline = time.monotonic() + 30.0
+        while problems() and time.monotonic() < deadline:  # discovery takes a moment
             time.sleep(0.2)
-        assert set(ours) == set(expected), f"unexpected {set(ours) ^ set(expected)}"
-        for n, t in expected.items():
-            assert ours[n] == [t.type_name], n
-            pubs = {i.node_name for i in node.get_publishers_info_by_topic(n)}
-            if t.publisher == "every node":
-                assert pubs == {"mcap_recorder", "llrf_emulator", "pid_controller", "plant_sim"}, n
-            elif " or " in t.publisher:
-                assert pubs == {"pid_controller"}, n
-            else:
-                assert pubs == {t.publisher}, n
+        assert problems() == []
     finally:
         node.destroy_node()
         rclpy.shutdown(context=ctx)

@@ -1,0 +1,57 @@
+"""Config loading (errors name key, value, unit) and the `rfgun export-model` / `rfgun results` commands."""
+import numpy as np
+import pytest
+import yaml
+
+from rfgun_ros.cli import main
+from rfgun_ros.control.config import VARIANTS, load_mpc_config, load_pid_gains, mpc_config_from_mapping
+from rfgun_ros.errors import ConfigError
+from rfgun_ros.resources import config_path
+
+
+def test_control_shipped_configs_load():
+    for v in VARIANTS:
+        c = load_mpc_config(variant=v)
+        assert c.variant == v and c.control_horizon <= c.prediction_horizon
+    assert load_mpc_config(variant="paper").disturbances == ()
+    assert load_mpc_config(variant="offset_free_ff").feedforward_cold_water
+    assert load_pid_gains().kp_per_K > 0
+
+
+@pytest.mark.parametrize("path,value,match", [
+    (("horizons", "prediction"), -3, r"prediction_horizon = -3.*samples"),
+    (("weights", "q_per_mK2"), "big", r"q_per_mK2 = 'big'.*1/mK\^2"),
+    (("constraints", "valve_max"), 1.5, r"valve_max = 1.5.*valve fraction"),
+    (("sample_time_s",), 0, r"sample_time_s = 0.*s"),
+    (("variant",), "nmpc", r"variant = 'nmpc'"),
+])
+def test_control_bad_mpc_values_name_key_value_unit(path, value, match):
+    doc = yaml.safe_load(config_path("mpc.yaml").read_text())
+    d = doc
+    for k in path[:-1]:
+        d = d[k]
+    d[path[-1]] = value
+    with pytest.raises(ConfigError, match=match):
+        mpc_config_from_mapping(doc)
+
+
+def test_control_export_model(tmp_path):
+    out = tmp_path / "m.npz"
+    assert main(["export-model", "-o", str(out), "--variant", "offset_free"]) == 0
+    z = np.load(out)
+    n = z["A"].shape[0]
+    assert z["A"].shape == (n, n) and z["B"].shape == (n,) and z["C"].shape == (5, n)
+    assert int(z["Hp"]) >= int(z["Hu"]) >= 1
+    assert tuple(z["u_bounds"]) == (0.0, 1.0)
+    assert 0 < float(z["u_op"]) < 1
+    assert main(["export-model", "-o", str(tmp_path / "m.txt")]) == 2   # user error, no traceback
+
+
+def test_control_results_command_writes_table(tmp_path):
+    md = tmp_path / "r.md"
+    rc = main(["results", "--scenario", "noise", "--controller", "PID", "--controller", "paper",
+               "-o", str(md), "--img-dir", str(tmp_path / "img")])
+    assert rc == 0
+    text = md.read_text()
+    assert text.count("| noise |") == 2
+    assert (tmp_path / "img" / "results_noise.png").stat().st_size > 1000
