@@ -204,3 +204,28 @@ def test_recorder_sigterm_mid_run_leaves_complete_bag(tmp_path, ros_env):
     assert info["complete"], "summary missing: the file was not closed"
     n = sum(1 for _ in read_messages(str(bag), topics=[topics.TRUTH_T_G]))
     assert n == info["topics"][topics.TRUTH_T_G]["count"] > 100
+
+
+def test_mpc_offset_free_vs_paper_on_topics(tmp_path, ros_env):
+    """Topic level (real processes): after a cold-water step with 10 % model mismatch the
+    offset-free MPC leaves a steady offset below 0.5 mK; the paper's MPC (no integral action)
+    keeps an offset, as the paper reports (Sec. 5.2)."""
+    doc = {"format": "rfgun_ros/scenario/1", "name": "mpc_it", "duration_s": 1500, "seed": 9,
+           "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
+           "plant_mismatch": {"tank_volume_m3": 1.1, "k_pipe_gun_W_K": 0.9, "valve_max_flow_m3_s": 1.1},
+           "cold_water_degC": [{"type": "constant", "value": 40.0},
+                               {"type": "step", "time_s": 60, "amplitude": 0.5}]}
+    scn = tmp_path / "mpc_it.yaml"
+    scn.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    offsets = {}
+    for variant in ("offset_free", "paper"):
+        run = tmp_path / variant
+        cmd = [sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", "mpc",
+               "--mpc-variant", variant, "--run-dir", str(run), "--no-plot"]
+        res = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=SIM_TIMEOUT_S)
+        assert res.returncode == 0, res.stderr
+        s = read_run(run / "run.mcap")
+        tail = s.t_s >= s.t_s[-1] - 300.0           # the last 5 min: steady state
+        offsets[variant] = abs(float(np.mean(s.t_g_true[tail] - s.setpoint[tail])))
+    assert offsets["offset_free"] < 0.5e-3, offsets
+    assert offsets["paper"] > 2e-3, offsets
