@@ -12,6 +12,7 @@ from typing import Any, Callable
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -143,6 +144,11 @@ def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = 
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # a signal (SIGINT/SIGTERM) shut the context down while the executor built its wait
+        # set: that is the external shutdown, not a failure; anything else is re-raised
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.shutdown_hook()
