@@ -16,7 +16,7 @@ from datetime import datetime
 from pathlib import Path
 
 from rfgun_ros import topics
-from rfgun_ros.errors import ConfigError
+from rfgun_ros.errors import BagError, ConfigError
 from rfgun_ros.model.llrf import LLRF_MODELS
 from rfgun_ros.model.parameters import load_plant_params
 from rfgun_ros.scenario import load_scenario
@@ -182,7 +182,7 @@ def run_sim(args) -> int:
         return 1
     try:
         series = read_run(bag)
-    except Exception as exc:  # noqa: BLE001 - report an unreadable bag as a failed run, with its reason
+    except (BagError, OSError, ValueError) as exc:  # unreadable bag: a failed run, with its reason
         print(f"rfgun sim: cannot read {bag}: {exc}", file=sys.stderr)
         return 1
     q = run_quality(series)
