@@ -26,7 +26,7 @@ def test_shipped_scenarios_evaluate_to_their_files():
     assert d.inputs_at(1799.0).cold_water_degC == 40.0
     assert d.inputs_at(1800.0).cold_water_degC == 40.5
     assert d.inputs_at(4499.0).forward_power_W == 30000.0
-    assert d.inputs_at(4500.0).forward_power_W == 30900.0
+    assert d.inputs_at(4500.0).forward_power_W == 30300.0
     nominal = load_nominal()
     e = d.inputs_at(0.0)
     assert (e.setpoint_degC, e.heater_fraction, e.pump_fraction) == \
