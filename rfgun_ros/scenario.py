@@ -29,6 +29,7 @@ from rfgun_ros.errors import ConfigError
 from rfgun_ros.model.llrf import LLRF_MODELS
 from rfgun_ros.model.parameters import PARAMETER_SPECS, PlantParams, load_plant_params
 from rfgun_ros.resources import config_path
+from rfgun_ros.validation import require_number as _num
 
 FORMAT_TAG = "rfgun_ros/scenario/1"
 _COMPONENT_KEYS = {
@@ -147,17 +148,6 @@ class Scenario:
         """The simulated plant's parameters: the model's times the mismatch factors."""
         base = model_params or self.model_params()
         return base.scaled(self.plant_mismatch)
-
-
-def _num(where: str, value: Any, unit: str, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-        raise ConfigError(f"{where} = {value!r}: expected a finite number in {unit}")
-    v = float(value)
-    if positive and v <= 0:
-        raise ConfigError(f"{where} = {value!r}: expected a positive value in {unit}")
-    if nonneg and v < 0:
-        raise ConfigError(f"{where} = {value!r}: expected a value >= 0 in {unit}")
-    return v
 
 
 def _profile(where: str, raw: Any, unit: str, default: float, grid_s: float, duration_s: float) -> Profile:

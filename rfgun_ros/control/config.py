@@ -5,7 +5,6 @@ expected unit or range. Pure module: no rclpy.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
@@ -16,6 +15,7 @@ from rfgun_ros.control.linearize import LLRF_CHOICES
 from rfgun_ros.control.observer import DISTURBANCE_NAMES
 from rfgun_ros.control.pid import PidGains
 from rfgun_ros.errors import ConfigError
+from rfgun_ros.validation import require_number as _num
 from rfgun_ros.resources import config_path
 
 MPC_FORMAT = "rfgun_ros/mpc/1"
@@ -48,22 +48,6 @@ class MpcConfig:
     max_iter: int = 4000
     polishing: bool = False
     source: str = ""
-
-
-def _num(key: str, value: Any, unit: str, *, positive=False, nonneg=False, integer=False,
-         lo: float | None = None, hi: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-        raise ConfigError(f"{key} = {value!r}: expected a finite number in {unit}")
-    v = float(value)
-    if integer and (not isinstance(value, int) or v < 1):
-        raise ConfigError(f"{key} = {value!r}: expected a positive integer ({unit})")
-    if positive and not v > 0:
-        raise ConfigError(f"{key} = {value!r}: expected a positive value in {unit}")
-    if nonneg and v < 0:
-        raise ConfigError(f"{key} = {value!r}: expected a value >= 0 in {unit}")
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise ConfigError(f"{key} = {value!r}: expected a value in [{lo}, {hi}] {unit}")
-    return v
 
 
 def _read(path: Path, what: str) -> Any:

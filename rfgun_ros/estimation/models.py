@@ -130,6 +130,15 @@ def _taps(delay: np.ndarray, offset: float, h: float):
     return j.astype(np.int64), w00, w10, w01, w11
 
 
+def _substeps(dt_s: float, step_s: float) -> tuple[float, int]:
+    """(integration step h in s, steps per sample); ModelError unless dt_s is a multiple of h."""
+    h = float(step_s)
+    nsub = round(dt_s / h)
+    if nsub < 1 or abs(nsub * h - dt_s) > 1e-9 * dt_s:
+        raise ModelError(f"sample period {dt_s} s is not a whole number of integration steps {h} s")
+    return h, nsub
+
+
 def simulate_overall(pp: Mapping[str, np.ndarray], inputs: np.ndarray, dt_s: float, *,
                      x0: np.ndarray | None = None, y0: Sequence[float] | None = None,
                      step_s: float = 0.5, detune_per_tick: bool = True) -> np.ndarray:
@@ -145,10 +154,7 @@ def simulate_overall(pp: Mapping[str, np.ndarray], inputs: np.ndarray, dt_s: flo
     u = _check_inputs(inputs)
     c = coeffs(pp)
     n = u.shape[0]
-    h = float(step_s)
-    nsub = round(dt_s / h)
-    if nsub < 1 or abs(nsub * h - dt_s) > 1e-9 * dt_s:
-        raise ModelError(f"sample period {dt_s} s is not a whole number of integration steps {h} s")
+    h, nsub = _substeps(dt_s, step_s)
     x = initial_state(y0, u[0], c) if x0 is None else np.array(x0, dtype=float)
     p = x.shape[1]
     d_tot = c.d21 + c.d32
@@ -252,10 +258,7 @@ def simulate_gun(pp: Mapping[str, np.ndarray], inputs: np.ndarray, t_4: np.ndarr
     u = _check_inputs(inputs)
     c = coeffs(pp)
     n = u.shape[0]
-    h = float(step_s)
-    nsub = round(dt_s / h)
-    if nsub < 1 or abs(nsub * h - dt_s) > 1e-9 * dt_s:
-        raise ModelError(f"sample period {dt_s} s is not a whole number of integration steps {h} s")
+    h, nsub = _substeps(dt_s, step_s)
     p = c.cw.shape[0]
     vf = valve_filtered(u[:, U_AV], float(u[0, U_AV]), c.inv_tv, dt_s)
     g = np.full(p, float(y0[0]))

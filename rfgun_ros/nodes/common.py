@@ -18,6 +18,7 @@ from rclpy.node import Node
 
 from rfgun_ros import topics
 from rfgun_ros.errors import ConfigError
+from rfgun_ros.loop import Measurement
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
@@ -154,7 +155,7 @@ def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = 
             node.shutdown_hook()
             node.destroy_node()
         rclpy.try_shutdown()
-    return getattr(node, "exit_code", 0) if node is not None else 1
+    return node.exit_code if node is not None else 1
 
 
 class MeasurementAssembler:
@@ -182,7 +183,6 @@ class MeasurementAssembler:
         for k in [k for k in self.partial if k < t_ns]:
             del self.partial[k]
         self.last_ns = t_ns
-        from rfgun_ros.loop import Measurement
         nan = float("nan")
         g = d.get
         return ("new", Measurement(t_ns * 1e-9, g("t_g", nan), g("t_1", nan), g("t_2", nan), g("t_3", nan),
@@ -234,7 +234,7 @@ class ControllerNode(ParamNode):
             return
         kind, payload = res
         if kind == "resent":
-            if key == "t_g" and self.last_cmd == self.last_cmd:  # repeat the answer once per re-send
+            if key == "t_g" and math.isfinite(self.last_cmd):  # repeat the answer once per re-send
                 self.publish(self.pub_cmd, topics.joint_state(t_ns, [topics.VALVE_JOINT], [self.last_cmd]))
             return
         m = payload

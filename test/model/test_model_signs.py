@@ -9,19 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from rfgun_ros.model import GunPlant, Simulator, load_nominal, trim
+from rfgun_ros.model import Simulator
 from rfgun_ros.model import cavity
 from rfgun_ros.model.plant import T1, T3, TG, TX, U_HEATER, U_PFOR, U_TCW, U_VALVE
-
-
-@pytest.fixture(scope="module")
-def plant():
-    return GunPlant(load_nominal())
-
-
-@pytest.fixture(scope="module")
-def op(plant):
-    return trim(plant)
 
 
 def _step_response(plant, op, index, delta, duration_s=300):

@@ -5,18 +5,8 @@ import numpy as np
 import pytest
 
 from rfgun_ros.errors import ConfigError, ModelError
-from rfgun_ros.model import GunPlant, Simulator, load_nominal, trim
+from rfgun_ros.model import Simulator, trim
 from rfgun_ros.model.plant import T1, T3, TG, U_PFOR, U_VALVE, VALVE_FILT
-
-
-@pytest.fixture(scope="module")
-def plant():
-    return GunPlant(load_nominal())
-
-
-@pytest.fixture(scope="module")
-def op(plant):
-    return trim(plant)
 
 
 def _valve_step(op, delta):

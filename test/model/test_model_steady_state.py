@@ -9,7 +9,7 @@ import math
 import pytest
 
 from rfgun_ros.errors import ModelError
-from rfgun_ros.model import GunPlant, Simulator, load_nominal, trim
+from rfgun_ros.model import Simulator, trim
 from rfgun_ros.model.plant import T1, T3, TG, TX, VALVE_FILT
 
 # operating points: (P_for W, T_cw degC, alpha_h, alpha_p); all have the valve inside (0, 1)
@@ -21,11 +21,6 @@ OPERATING_POINTS = [
     (30000.0, 40.0, 0.1, 0.95),
     (20000.0, 45.0, 0.0, 0.5),
 ]
-
-
-@pytest.fixture(scope="module")
-def plant():
-    return GunPlant(load_nominal())
 
 
 @pytest.mark.parametrize("p_for, t_cw, a_h, a_p", OPERATING_POINTS)
