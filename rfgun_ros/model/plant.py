@@ -140,6 +140,18 @@ class GunPlant:
         d_t3 = vk * self._inv_Vh * (t_heater_in - t_3) + self._qh_c * a_h  # eq. (24), erratum 1
         return d_tg, d_t1, d_vf, d_tx, d_t3
 
+    def detuning_rate(self, t_g: float, u, t_detune=None) -> float:
+        """|d(dT_g/dt)/dT_g| of the dissipation term, 1/s (scalar): the stiffness eq. (19) adds.
+
+        With P_for held, dP_diss/dT_g = -2 (R_L/R_sh) P_for alpha^2 dT / (1 + tan^2)^2; on the hot
+        side this makes T_g fast (0.1 s at 20 mK). With the amplitude loop (``t_detune`` given) only
+        the klystron-limited branch depends on T_g (P_max in place of P_for) -- an upper bound.
+        """
+        tp = self._alpha * (t_g - u[0])
+        p = self._pmax if t_detune is not None else u[1]
+        d = 1.0 + tp * tp
+        return 2.0 * self._ratio * p * abs(self._alpha * tp) / (d * d) * self._inv_Cg
+
     def outputs(self, x, u, t_2):
         """Sensor values (T_g, T_1, T_2, T_3, T_4) in degC; ``t_2`` = T_1(t - T_d21), eq. (20)."""
         vk, vcw, vg = self.flows(x[VALVE_FILT], u[U_PUMP])

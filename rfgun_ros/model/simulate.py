@@ -12,6 +12,7 @@ Pure module: no rclpy.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,9 @@ from rfgun_ros.model.plant import GunPlant, OUTPUT_NAMES, STATE_NAMES
 from rfgun_ros.model.trim import trim
 
 DEFAULT_STEP_S = 0.5
+#: largest h * lambda of the detuning term (eq. (19)) taken in one RK4 step; beyond it the step is
+#: split (RK4's real-axis stability limit is 2.79; 1.0 keeps the fast mode accurate to 2 % per step, and it decays)
+MAX_H_LAMBDA = 1.0
 
 
 @dataclass
@@ -104,9 +108,22 @@ class Simulator:
         h2 = 0.5 * h
         h6 = h / 6.0
         x0, x1, x2, x3, x4 = self.x
+        # h * lambda of the detuning term (GunPlant.detuning_rate, inlined: this is the hot loop)
+        alpha = self.plant.params.detuning_coeff_per_K
+        # detuning_rate = c |tan psi| / (1 + tan^2)^2; at tan psi = 1 it is c / 4
+        c_lam = 4.0 * h * self.plant.detuning_rate(u[0] + 1.0 / alpha, u, detune_degC)
+        t_sp = u[0]
         for _ in range(n):
             k1 = f((x0, x1, x2, x3, x4), u, hist.value(tap0), detune_degC)
             hist.set_right_derivative(k1[1])
+            tp = alpha * (x0 - t_sp)
+            dd = 1.0 + tp * tp
+            if c_lam * abs(tp) / (dd * dd) > MAX_H_LAMBDA:  # eq. (19) made T_g stiff: split the step
+                lam = self.plant.detuning_rate(x0, u, detune_degC)
+                x0, x1, x2, x3, x4 = self._substeps((x0, x1, x2, x3, x4), k1, u, detune_degC, lam)
+                d = f((x0, x1, x2, x3, x4), u, 0.0, detune_degC)
+                hist.push(x1, d[1])
+                continue
             tin_half = hist.value(tap_half)
             k2 = f((x0 + h2 * k1[0], x1 + h2 * k1[1], x2 + h2 * k1[2], x3 + h2 * k1[3], x4 + h2 * k1[4]),
                    u, tin_half, detune_degC)
@@ -127,6 +144,28 @@ class Simulator:
         self.x = [x0, x1, x2, x3, x4]
         self._steps += n
         self.t_s += n * h
+
+    def _substeps(self, x, k1, u, detune_degC, lam):
+        """One grid step as m RK4 sub-steps of h/m with h/m * lam <= MAX_H_LAMBDA.
+
+        The heater inlet at the sub-step times comes from the same Hermite history (the delay
+        is at least one grid step, so every look-up lies in the stored past)."""
+        f = self.plant.derivatives
+        hist = self._history
+        h = self.step_s
+        d_tot = self.plant.total_delay_s
+        m = int(math.ceil(h * lam / MAX_H_LAMBDA))
+        hs = h / m
+        x = list(x)
+        for j in range(m):
+            t0 = j * hs
+            k_1 = k1 if j == 0 else f(x, u, hist.value(make_tap(d_tot, t0, h)), detune_degC)
+            tin_half = hist.value(make_tap(d_tot, t0 + 0.5 * hs, h))
+            k_2 = f([a + 0.5 * hs * b for a, b in zip(x, k_1)], u, tin_half, detune_degC)
+            k_3 = f([a + 0.5 * hs * b for a, b in zip(x, k_2)], u, tin_half, detune_degC)
+            k_4 = f([a + hs * b for a, b in zip(x, k_3)], u, hist.value(make_tap(d_tot, t0 + hs, h)), detune_degC)
+            x = [a + hs / 6.0 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, k_1, k_2, k_3, k_4)]
+        return tuple(x)
 
     def run(self, inputs, dt_s: float) -> SimResult:
         """Simulate input series ``inputs`` (N, 6), each row held for ``dt_s``.

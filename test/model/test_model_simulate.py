@@ -55,6 +55,9 @@ def test_heater_sees_t1_after_td21_plus_td32(plant, op):
 
 def test_valve_filter_is_the_first_order_lag_of_eq_29(plant, op):
     """tilde alpha_v(t) = a_0 + da (1 - exp(-t/T_v)); with RK4 exactly a_0 + da (1 - R(z)^k)."""
+    # eq. (29) does not depend on the rest; a negligible detuning coefficient keeps eq. (19) from
+    # making T_g stiff as the gun cools, so no step is split and RK4's polynomial holds exactly
+    plant = plant.with_params(plant.params.replace(detuning_coeff_per_K=-1e-6))
     p = plant.params
     h = 0.5
     da = 0.05
@@ -114,10 +117,10 @@ def test_halving_the_step_changes_a_2h_trajectory_by_less_than_1e_5_K(plant, amp
     assert d_one / d_half > 8.0
 
 
-@pytest.mark.xfail(strict=True, reason="model bug (reported): with P_for held, the hot-side detuning of eq. (19) "
-                   "makes T_g stiff (tau = C_g (1+tan^2)^2 / (2 R_L/R_sh P_for alpha^2 dT), 0.1 s at 20 mK); "
-                   "the fixed 0.5 s RK4 step is then unstable and lands on a spurious fixed point")
 def test_large_forward_power_step_with_held_power_is_step_independent(plant, op):
+    """With P_for held, eq. (19) makes T_g stiff on the hot side (tau = C_g (1+tan^2)^2 /
+    (2 R_L/R_sh P_for alpha^2 dT), 0.1 s at 20 mK); the simulator splits such steps, so the
+    0.5 s and the 0.05 s grid agree (before the split, 0.5 s landed on a spurious fixed point)."""
     u = list(op.inputs)
     u[U_PFOR] += 10000.0
     coarse = Simulator(plant, op.state, step_s=0.5).run([u] * 60, 1.0)
