@@ -42,6 +42,9 @@ def register(sub) -> None:
     p.add_argument("--mpc-variant", choices=["paper", "offset_free", "offset_free_ff"],
                    help="MPC variant (default: config/mpc.yaml's)")
     p.add_argument("--model-params", help="parameter YAML of the controller's model (mpc; default: plant's)")
+    p.add_argument("--tuning", help="controller tuning YAML: an mpc.yaml (rfgun_ros/mpc/1) for --controller mpc, "
+                   "a pid.yaml (rfgun_ros/pid/1) for --controller pid (default: config/mpc.yaml; PID: the "
+                   "node's gain parameters)")
     p.add_argument("--metrics-json", help="write the control-quality figures here")
     p.add_argument("--no-plot", action="store_true", help="do not write RUN_DIR/run.png")
     p.add_argument("--startup-timeout", type=float, default=30.0, help="wall s for the graph to connect")
@@ -56,20 +59,39 @@ def _status(line: str) -> None:
     sys.stderr.flush()
 
 
-def run_sim(args) -> int:
-    from rfgun_ros.launcher import GraphWatcher, Launcher, ros_environment, write_params
-    from rfgun_ros.runlog import plot_runs, read_run, run_quality
-
+def validate_inputs(args):
+    """Every file the graph will read, checked before any node runs: the scenario, the plant and
+    model parameter files and the controller tuning (MPC: the given or shipped mpc.yaml with the
+    chosen variant; PID: the given pid.yaml). A mistake raises ConfigError naming the file, the
+    key, the value and the unit (the cli prints it and exits 2). Returns the scenario."""
     if not args.rate > 0:
         raise ConfigError(f"--rate = {args.rate}: expected a positive rate factor (plant s per wall s)")
+    if not args.startup_timeout > 0:
+        raise ConfigError(f"--startup-timeout = {args.startup_timeout}: expected a positive time in s")
     sc = load_scenario(args.scenario)
     for opt in ("plant_params", "model_params"):
         if getattr(args, opt):
             load_plant_params(getattr(args, opt))
+    tuning = getattr(args, "tuning", None)
     if args.controller == "mpc":
         import importlib.util
         if importlib.util.find_spec(CONTROLLER_MODULES["mpc"]) is None:
             raise ConfigError("--controller mpc: the mpc_controller node is not part of this build; use pid")
+        from rfgun_ros.control.config import load_mpc_config
+        load_mpc_config(tuning, variant=args.mpc_variant)
+    elif args.controller == "pid" and tuning:
+        from rfgun_ros.control.config import load_pid_gains
+        load_pid_gains(tuning)
+    elif tuning:
+        raise ConfigError(f"--tuning {tuning}: --controller none has no tuning")
+    return sc
+
+
+def run_sim(args) -> int:
+    from rfgun_ros.launcher import GraphWatcher, Launcher, ros_environment, write_params
+    from rfgun_ros.runlog import plot_runs, read_run, run_quality
+
+    sc = validate_inputs(args)   # before anything is created or started
     run_dir = Path(args.run_dir or Path("runs") / f"{datetime.now():%Y%m%d-%H%M%S}-{sc.name}").resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     bag = Path(args.bag).resolve() if args.bag else run_dir / "run.mcap"
@@ -92,6 +114,8 @@ def run_sim(args) -> int:
             model = args.model_params or args.plant_params
             cparams.update({"scenario": scenario_path, "variant": args.mpc_variant or "",
                             "model_params_file": str(Path(model).resolve()) if model else ""})
+        if args.tuning:
+            cparams["tuning_file"] = str(Path(args.tuning).resolve())
         params[f"{args.controller}_controller"] = cparams
     params_file = run_dir / "params.yaml"
     write_params(params_file, params)

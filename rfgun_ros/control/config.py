@@ -39,6 +39,7 @@ class MpcConfig:
     valve_max: float = 1.0
     max_move_per_step: float | None = None  # |Delta alpha_v| limit per sample (None = none)
     feedforward_cold_water: bool = False    # measured T_cw as a known input
+    feedforward_forward_power: bool = False # measured P_for of the last tick as a known gun heat
     disturbances: tuple[str, ...] = ()
     sensor_noise_K: float = 0.001           # std of each temperature sensor
     state_noise_K: float = 1.0e-5           # process-noise std per sample on model temperatures
@@ -65,8 +66,9 @@ def _bool(key: str, value: Any) -> bool:
     return value
 
 
-_VARIANT_KEYS = {"model_llrf", "model_delays", "feedforward_cold_water", "disturbances", "prediction_horizon",
-                 "control_horizon", "q_per_mK2", "r_per_permille2", "disturbance_noise", "state_noise_K"}
+_VARIANT_KEYS = {"model_llrf", "model_delays", "feedforward_cold_water", "feedforward_forward_power", "disturbances", "prediction_horizon",
+                 "control_horizon", "q_per_mK2", "r_per_permille2", "disturbance_noise", "state_noise_K",
+                 "sensor_noise_K"}
 _TOP_KEYS = {"format", "variant", "sample_time_s", "horizons", "weights", "constraints", "estimator", "solver",
              "variants"}
 
@@ -136,6 +138,9 @@ def mpc_config_from_mapping(doc: Any, *, variant: str | None = None, where: str 
         kw["model_delays"] = _bool(f"{vw}.model_delays", merged["model_delays"])
     if "feedforward_cold_water" in merged:
         kw["feedforward_cold_water"] = _bool(f"{vw}.feedforward_cold_water", merged["feedforward_cold_water"])
+    if "feedforward_forward_power" in merged:
+        kw["feedforward_forward_power"] = _bool(f"{vw}.feedforward_forward_power",
+                                                merged["feedforward_forward_power"])
     if "disturbances" in merged:
         d = merged["disturbances"] or []
         if not isinstance(d, list) or any(x not in DISTURBANCE_NAMES for x in d) or len(set(d)) != len(d):

@@ -3,8 +3,8 @@
 :class:`Simulator` advances the model one control period at a time (the plant node's core) or
 over whole input series (:meth:`Simulator.run`, :func:`simulate`). Integration: classical RK4
 with a fixed step ``step_s`` (default 0.5 s, chosen by the convergence study in
-``test/model/test_model_simulate.py``: halving it changes a 2 h trajectory by < 1e-5 K while the
-gun is not stiff; see docs/model.md "Step size" for the held-P_for hot-side limit), inputs held
+``test/model/test_model_simulate.py``: halving it changes a 2 h trajectory by < 1e-5 K); a grid step where eq. (19) makes T_g stiff
+is split into RK4 sub-steps (MAX_H_LAMBDA; docs/model.md "Step size"), inputs held
 over each call (zero-order hold). The heater inlet T_2(t - T_d32) = T_1(t - T_d21 - T_d32) and
 the sensor T_2(t) = T_1(t - T_d21) come from a :class:`~rfgun_ros.model.delays.DelayLine`.
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import fields
 
+from rfgun_ros.control.config import load_pid_gains
 from rfgun_ros.control.pid import PidController, PidGains
 from rfgun_ros.nodes.common import OK, WARN, ControllerNode, Param, fraction, nonneg, positive, run
 
@@ -26,12 +27,18 @@ class PidControllerNode(ControllerNode):
         "u_min": Param(_DEFAULT.u_min, "lowest valve command (fraction)", fraction),
         "u_max": Param(_DEFAULT.u_max, "highest valve command (fraction)", fraction),
         "period_s": Param(_DEFAULT.period_s, "control period in s (the plant's tick)", positive),
+        "tuning_file": Param("", "PID tuning YAML (rfgun_ros/pid/1); '' = the gain parameters above. "
+                             "Given, its gains replace the gain parameters at start", read_only=True),
         "diagnostics_period_s": Param(10.0, "plant s between diagnostics messages", positive),
         "stats_file": Param("", "write publish counts here (JSON) at exit"),
     }
 
     def __init__(self):
         super().__init__("pid_controller")
+        if self.p("tuning_file"):
+            from rclpy.parameter import Parameter
+            g = load_pid_gains(self.p("tuning_file"))   # ConfigError (exit 2) names key, value, unit
+            self.set_parameters([Parameter(f.name, value=float(getattr(g, f.name))) for f in fields(PidGains)])
         self._gains()  # validate the combination (u_min < u_max) at start
 
     def _gains(self) -> PidGains:
