@@ -52,6 +52,7 @@ setup(
             'pid_controller = rfgun_ros.nodes.pid_controller:main',
             'mpc_controller = rfgun_ros.nodes.mpc_controller:main',
             'mcap_recorder = rfgun_ros.nodes.mcap_recorder:main',
+            'mcap_player = rfgun_ros.nodes.mcap_player:main',
         ],
     },
 )

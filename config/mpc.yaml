@@ -18,7 +18,8 @@ weights:
   r_per_permille2: 0.1         # r: a 1 permille move costs as much as 0.3 mK of error for one sample.
                                # r = 1 reacts too slowly to an RF step (T_g leaves +-10 mK and the
                                # detuned LLRF then drives the gun into the cold-side fold); smaller r
-                               # turns the 1 mK sensor noise into more valve travel
+                               # turns the 1 mK sensor noise into more valve travel. This is the
+                               # `paper` variant's value; the offset-free variants override r below.
 constraints:
   valve_min: 0.0               # eq. (46): 0 <= alpha_v <= 1
   valve_max: 1.0
@@ -27,7 +28,8 @@ estimator:
   sensor_noise_K: 0.001        # K: PT100 four-wire noise of about 1 mK (scenario files)
   state_noise_K: 1.0e-5        # K per sample: model error on the temperatures; small, so the filter
                                # trusts the model dynamics and puts the unexplained part into d
-  disturbance_noise:           # random-walk std per sample of each disturbance state
+  disturbance_noise:           # random-walk std per sample of each disturbance state (the variants
+                               # below override the whole mapping with their own tuning)
     T_cw: 0.01                 # K: the cold water can jump (valve of the reservoir side); T_4 sees it
                                # at once, this lets the estimate follow within a few samples
     Q_gun: 10.0                # W: RF power / LLRF changes; 300 W are picked up in ~10 s. 5 W is
@@ -54,8 +56,38 @@ variants:
     # rank [[I - A, -B_d], [C, C_d]] = n + n_d, checked in test_control_observer.py)
     disturbances: [T_cw, Q_gun, Q_heater, bias_T_1, bias_T_2]
     feedforward_cold_water: false
+    # Tuned per variant on the five results scenarios + an RF step of 400 W (robustness; not in
+    # the table) with the in-process loop, grid r in {0.03, 0.1, 0.3, 1}, T_cw noise in {0.003,
+    # 0.01, 0.03} K (2026-12-13, numbers in docs/results.md):
+    r_per_permille2: 0.03      # r 0.1 -> 0.03: the unmeasured cold-water step is seen only through
+                               # T_4/T_1, so the move after it must be fast; cw_step peak 2.5 -> 2.45 mK,
+                               # rf_step 6.8 -> 6.4 mK, valve travel 6.9 -> 11.5 (still 1/4 of the PID's)
+    disturbance_noise:
+      T_cw: 0.03               # K: an unmeasured cold-water step must be picked up within a few samples;
+                               # 0.003 K makes the cw_step peak 3.6 mK (too slow)
+      Q_gun: 10.0              # W: the RF step is seen only through T_g; kept (in the ff variant's
+                               # grid 3 W let the +300 W step of rf_step run away). With r = 0.03 this
+                               # variant holds a +400 W step at 8.8 mK (robustness check)
+      Q_heater: 1.0            # W: the heater is constant in all scenarios; 1 W vs 5 W changed the
+                               # peaks by < 0.05 mK (offset_free_ff grid)
+      bias_T_1: 1.0e-5         # K: as the defaults above; 1e-6 is too slow for the 10 % mismatch
+      bias_T_2: 1.0e-5         # K
   offset_free_ff:
     model_llrf: fit
     model_delays: true
     disturbances: [T_cw, Q_gun, Q_heater, bias_T_1, bias_T_2]
     feedforward_cold_water: true    # the measured T_cw (Fig. 3) as a known input over the horizon
+    # Tuned per variant (same grid as offset_free plus Q_gun in {1, 3, 4, 5, 7, 10} W, r down to
+    # 0.01). T_cw is measured here, so the estimator need not chase it: a calmer filter turns the
+    # 1 mK sensor noise into less T_g ripple (noise peak 2.9 -> 1.9 mK).
+    r_per_permille2: 0.01      # r 0.1 -> 0.01: the feedforward move after a measured cold-water step
+                               # may be large (cw_step peak 2.5 -> 1.75 mK); noise travel 4.5 -> 6.8
+    disturbance_noise:
+      T_cw: 0.001              # K: only the unmeasured part (sensor offset of T_cw); 0.01 -> 0.001
+      Q_gun: 5.0               # W: the lower limit for RF steps. 4 W keeps +300 W inside +-10 mK
+                               # (7.6 mK) but runs away at +400 W; 5 W leaves the band at +400 W for a
+                               # few s (12.1 mK) and recovers, like the old tuning (10 W, r 0.1:
+                               # 12.4 mK); 3 W (r 0.1) runs away at +300 W
+      Q_heater: 1.0            # W
+      bias_T_1: 1.0e-5         # K: 1e-6 runs away in the mismatch scenario (offset absorbed too slowly)
+      bias_T_2: 1.0e-5         # K

@@ -13,6 +13,13 @@
 # noise RMS 0.94 mK. Slow PI tunings (K_p <= 0.25, T_i >= 40 s, e.g. a SIMC tuning on the 41 K
 # per unit static gain) let T_g leave +-10 mK after the step; beyond ~8-10 mK the detuned
 # LLRF + gun oscillate and the gun falls into the cold-side fold (runaway) -- see docs/results.md.
+# Valve travel (checked 2026-12-13, not used to pick the gains): this PID moves the valve 32 full
+# strokes per hour on sensor noise alone (~1 % of stroke per second, which a T_v = 3 s actuator
+# can follow), 4-5x the MPC's. With an extra limit of 8 strokes per hour on the noise run
+# (`python -m rfgun_ros.control.tuning --max-noise-travel 8`, about the MPC's) the best triple is
+# K_p = 1.5, T_i = 80 s, T_d = 0: cw_step peak 18.9 mK, outside +-10 mK; all others are worse or
+# run away. So the derivative action and its valve travel are what keep the PID in the band; the
+# gains below are kept (a travel-limited PID would be a weakened baseline).
 format: rfgun_ros/pid/1
 gains:
   kp_per_K: 1.5          # valve fraction per K: loop gain ~ 1.5 * 41 K = 60 on the static path,

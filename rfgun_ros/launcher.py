@@ -52,10 +52,14 @@ class Launcher:
     params_file: Path
     procs: list[NodeProcess] = field(default_factory=list)
 
-    def start(self, name: str, module: str) -> NodeProcess:
+    def start(self, name: str, module: str, remaps: dict[str, str] | None = None) -> NodeProcess:
+        """Start ``python -m module`` with the run's params file; ``remaps`` {from: to} become
+        ROS ``-r from:=to`` rules of that node."""
         log_path = self.run_dir / f"{name}.log"
         f = open(log_path, "wb")
         cmd = [sys.executable, "-m", module, "--ros-args", "--params-file", str(self.params_file)]
+        for src, dst in (remaps or {}).items():
+            cmd += ["-r", f"{src}:={dst}"]
         proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 env=self.env, start_new_session=True)
         f.close()

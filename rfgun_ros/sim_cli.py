@@ -137,8 +137,8 @@ def run_sim(args) -> int:
         launcher.start("plant_sim", "rfgun_ros.nodes.plant_sim")
         watcher = GraphWatcher()
         # the recorder must hold a subscription on every topic of the graph before tick 0
-        graph_topics = [t.name for t in topics.TOPICS
-                        if t.name != topics.MPC_PREDICTION or args.controller == "mpc"]
+        graph_topics = [t.name for t in topics.TOPICS if t.name != topics.SHADOW_VALVE_COMMAND
+                        and (t.name != topics.MPC_PREDICTION or args.controller == "mpc")]
         if args.controller == "none":
             graph_topics.remove(topics.VALVE_COMMAND)
         exp_subs = {t: {"mcap_recorder"} for t in graph_topics}

@@ -48,6 +48,7 @@ TRUTH_T_G = f"{NS}/truth/t_g"
 ACTUATORS = f"{NS}/actuators"
 FORWARD_POWER = f"{NS}/llrf/forward_power"
 VALVE_COMMAND = f"{NS}/valve/command"
+SHADOW_VALVE_COMMAND = f"{NS}/shadow/valve/command"
 MPC_PREDICTION = f"{NS}/mpc/predicted_t_g"
 CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
@@ -88,6 +89,9 @@ TOPICS: tuple[Topic, ...] = (
     Topic(VALVE_COMMAND, "sensor_msgs/msg/JointState", "1 (fraction 0..1)", "1 per tick", "command",
           "pid_controller or mpc_controller", (PLANT, RECORDER),
           "cold-water valve command alpha_v answering the measurements stamped t_k"),
+    Topic(SHADOW_VALVE_COMMAND, "sensor_msgs/msg/JointState", "1 (fraction 0..1)", "1 per replayed tick",
+          "command", "pid_controller or mpc_controller (shadow mode)", (RECORDER,),
+          "valve command the shadow controller would have given (rfgun replay; never applied)"),
     Topic(MPC_PREDICTION, "std_msgs/msg/Float64MultiArray", "degC", "1 per tick", "data", "mpc_controller",
           (RECORDER,), "MPC predicted T_g over the horizon, t_k+1 .. t_k+Hp (one sample per Ts)"),
     Topic(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "-", "every diagnostics_period_s", "diagnostics",

@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-EXECUTABLES = ("plant_sim", "llrf_emulator", "pid_controller", "mpc_controller", "mcap_recorder", "rfgun")
+EXECUTABLES = ("plant_sim", "llrf_emulator", "pid_controller", "mpc_controller", "mcap_recorder", "mcap_player",
+               "rfgun")
 PKG = "rfgun_ros"
 
 

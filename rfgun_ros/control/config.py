@@ -69,6 +69,10 @@ def _bool(key: str, value: Any) -> bool:
 _VARIANT_KEYS = {"model_llrf", "model_delays", "feedforward_cold_water", "feedforward_forward_power", "disturbances", "prediction_horizon",
                  "control_horizon", "q_per_mK2", "r_per_permille2", "disturbance_noise", "state_noise_K",
                  "sensor_noise_K"}
+_SECTION_KEYS = {"horizons": {"prediction", "control"}, "weights": {"q_per_mK2", "r_per_permille2"},
+                 "constraints": {"valve_min", "valve_max", "max_move_per_step"},
+                 "estimator": {"sensor_noise_K", "state_noise_K", "disturbance_noise"},
+                 "solver": {"eps_abs", "eps_rel", "max_iter", "polishing"}, "variants": set(VARIANTS)}
 _TOP_KEYS = {"format", "variant", "sample_time_s", "horizons", "weights", "constraints", "estimator", "solver",
              "variants"}
 
@@ -92,6 +96,9 @@ def mpc_config_from_mapping(doc: Any, *, variant: str | None = None, where: str 
         s = doc.get(name) or {}
         if not isinstance(s, Mapping):
             raise ConfigError(f"{where}.{name} = {s!r}: expected a mapping")
+        bad_keys = sorted(set(s) - _SECTION_KEYS[name])
+        if bad_keys:
+            raise ConfigError(f"{where}.{name}: unknown key(s) {bad_keys}; allowed: {sorted(_SECTION_KEYS[name])}")
         return s
 
     h, w, c, e, s = (section(k) for k in ("horizons", "weights", "constraints", "estimator", "solver"))

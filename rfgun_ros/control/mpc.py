@@ -165,6 +165,7 @@ class MpcInfo:
     saturated: bool = False           # first move at a valve bound
     disturbances: dict = field(default_factory=dict)   # name -> estimate (unit of DISTURBANCE_UNITS)
     predicted_t_g_degC: np.ndarray | None = None       # (Hp,) predicted T_g at k+1..k+Hp
+    fallback: str = ""                # after a failed solve: "shifted_plan" or "hold" ("" = solved)
 
 
 class MpcController:
@@ -175,7 +176,10 @@ class MpcController:
     trim point of ``params``). Nothing ROS.
     """
 
-    def __init__(self, config: MpcConfig, params: PlantParams, *, op: OperatingPoint | None = None):
+    def __init__(self, config: MpcConfig, params: PlantParams, *, op: OperatingPoint | None = None,
+                 time_limit_s: float = 0.0):
+        """``time_limit_s`` > 0: OSQP's run-time limit per solve (s); a solve that reaches it counts
+        as failed (the shifted previous plan is used, then a hold)."""
         self.config = config
         self.params = params
         lin = linearize(params, op, llrf=config.model_llrf)
@@ -202,7 +206,7 @@ class MpcController:
             config.q_per_mK2, config.r_per_permille2, config.valve_min - self.u_op, config.valve_max - self.u_op,
             config.max_move_per_step,
             settings=dict(eps_abs=config.eps_abs, eps_rel=config.eps_rel, max_iter=config.max_iter,
-                          polishing=config.polishing))
+                          polishing=config.polishing, **({"time_limit": float(time_limit_s)} if time_limit_s > 0 else {})))
         self.last_info = MpcInfo()
         self.reset(self.u_op)
 
@@ -215,6 +219,8 @@ class MpcController:
         self._first = True
         self._t_next = -math.inf
         self._failures = 0
+        self._plan: np.ndarray | None = None   # moves (permille) of the last solved plan
+        self._plan_i = 0                       # index of the move applied last
         self.last_info = MpcInfo(valve=self._u)
 
     def _exo(self, m) -> np.ndarray:
@@ -249,12 +255,21 @@ class MpcController:
             u = min(max(u, cfg.valve_min), cfg.valve_max)
             info.ok = True
             info.predicted_t_g_degC = self.y_op[0] + self.qp.predicted(x, u_dev, w, z)
-        else:  # hold the safe input: the valve applied last
-            u = u_prev
+            self._plan, self._plan_i = np.array(z, float), 0
+        else:
+            # failed or timed out: the next move of the last solved plan (shifted by one sample),
+            # once the plan is used up the valve applied last is held
             self._failures += 1
             info.failures = self._failures
-            log.warning("MPC solve failed at t = %.1f s (status %s): holding alpha_v = %.4f",
-                        m.t_s, res.info.status, u)
+            if self._plan is not None and self._plan_i + 1 < len(self._plan):
+                self._plan_i += 1
+                u = min(max(u_prev + self._plan[self._plan_i] / PERMILLE, cfg.valve_min), cfg.valve_max)
+                info.fallback = "shifted_plan"
+            else:
+                u = u_prev
+                info.fallback = "hold"
+            log.warning("MPC solve failed at t = %.1f s (status %s): %s, alpha_v = %.4f",
+                        m.t_s, res.info.status, info.fallback, u)
         self.kf.predict(u - self.u_op, w)
         self._u = u
         tol = 1e-6

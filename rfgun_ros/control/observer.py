@@ -128,6 +128,8 @@ class KalmanFilter:
                              "check the disturbance model (rank condition) and the covariances") from None
         p = p_s * np.outer(s, s)
         self.P_prior = p
+        self.R = r
+        self._partial_gain: dict[tuple[bool, ...], np.ndarray] = {}
         self.L = p @ model.C.T @ np.linalg.inv(model.C @ p @ model.C.T + r)   # (na, 5)
         closed = model.A @ (np.eye(model.n) - self.L @ model.C)
         self.spectral_radius = float(max(abs(np.linalg.eigvals(closed))))
@@ -140,12 +142,32 @@ class KalmanFilter:
         self.x_prior = np.zeros(self.model.n) if x0 is None else np.asarray(x0, float).copy()
         self.x_post = self.x_prior.copy()
 
+    def gain_for(self, mask) -> np.ndarray:
+        """Kalman gain (na, k) for the sensors present (``mask`` (5,) bool, k of them True):
+        ``L_s = P C_s^T (C_s P C_s^T + R_s)^-1`` with the stationary prior covariance P, i.e. the
+        optimal update of one step with the missing rows of y dropped. Cached per mask."""
+        key = tuple(bool(b) for b in mask)
+        if key not in self._partial_gain:
+            idx = np.flatnonzero(key)
+            c = self.model.C[idx]
+            self._partial_gain[key] = self.P_prior @ c.T @ np.linalg.inv(
+                c @ self.P_prior @ c.T + self.R[np.ix_(idx, idx)])
+        return self._partial_gain[key]
+
     def correct(self, y, w) -> np.ndarray:
-        """Measurement update with ``y`` (5,) K deviations; returns x[k|k]. A non-finite ``y`` skips it."""
+        """Measurement update with ``y`` (5,) K deviations; returns x[k|k].
+
+        Missing sensors (non-finite entries of ``y``) are left out of the update (gain of the
+        remaining ones, :meth:`gain_for`); with none left the prediction is kept: the filter
+        predicts through a sensor gap."""
         m = self.model
         y = np.asarray(y, float)
-        if np.all(np.isfinite(y)):
+        ok = np.isfinite(y)
+        if ok.all():
             self.x_post = self.x_prior + self.L @ (y - m.C @ self.x_prior - m.D_w @ w)
+        elif ok.any():
+            innov = (y - m.C @ self.x_prior - m.D_w @ w)[ok]
+            self.x_post = self.x_prior + self.gain_for(ok) @ innov
         else:
             self.x_post = self.x_prior.copy()
         return self.x_post

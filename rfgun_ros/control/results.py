@@ -107,8 +107,53 @@ def goal_check(results: list[RunResult]) -> list[str]:
         if "paper" in rs:
             ratio = b.peak_mK / rs["paper"].peak_mK
             checks.append(f"peak/paper peak {ratio:.3f} ({'ok' if ratio <= 0.5 else 'NOT met'})")
+        if "PID" in rs and rs["PID"].valve_travel > 0:
+            checks.append(f"valve travel {b.valve_travel / rs['PID'].valve_travel:.2f} of the PID's (not a goal)")
         out.append(f"- **{s}**, best MPC `{best}`: " + "; ".join(checks))
+    lines = [line for line in out if line.startswith("- **")]
+    met = sum("NOT met" not in line for line in lines)
+    out += ["", f"**Goal met in {met} of {len(lines)} scenarios.**"]
     return out
+
+
+def rf_heating_rate_mK_s(sc: Scenario) -> float:
+    """Initial heating rate of the gun after the scenario's forward-power step(s), mK/s:
+    ``(R_L/R_sh) Delta P_for / C_g`` (eqs. (6), (19) at zero detuning); 0 without a step."""
+    p = sc.true_params()
+    dp = sum(float(c.args["amplitude"]) for c in sc.forward_power.components if c.kind == "step")
+    return p.coupling_ratio * dp / p.gun_heat_capacity_J_K * 1e3
+
+
+LIMITS = """## What limits the goal (read with the table)
+
+- **RF step** (`rf_step`): no MPC variant measures the RF power change; it is seen only through
+  T_g, which rises at {rate:.1f} mK/s from the first RF pulse of the step (the amplitude loop holds
+  |V_cav|, so P_diss steps with the nominal power): a few mK pass before the 1 mK-noisy reading
+  shows the step, whatever the controller. The MPC's Q_gun disturbance then needs a few samples
+  to pick it up; the PID's peak here is hardly above its own noise-only peak (`noise` row), its
+  fast derivative action pays off on this step. Feeding the measured forward power forward does
+  **not** help with the physical LLRF: the amplitude loop adds P_for,0 tan^2(psi) to P_for for
+  any detuning (20 W at 1 mK, 500 W at 5 mK), so P_for is a strong function of the true T_g;
+  removing that needs T_g to ~0.1 mK. Tried (2026-12-13, rf_step, cw_step, noise) with tan psi
+  from the measured and from the estimated T_g: the loop ran away into the cold-side fold under
+  1 mK sensor noise every time; even with the true T_g it ran away after the RF step (the
+  tick-average P_for and the end-of-tick T_g disagree by hundreds of W while T_g moves at mK/s).
+  Without sensor noise the feedforward halves the rf_step peak. A usable feedforward signal
+  would be the LLRF's nominal power / flattop setting, which the node graph does not publish.
+- **Noise floor** (`noise`, `cw_drift`): the estimator must be fast enough for the RF step
+  (Q_gun noise >= 5 W per sample, config/mpc.yaml), and that turns the 1 mK sensor noise into
+  T_g ripple; the `paper` variant has no disturbance model, so in a noise-only run it is the
+  calmest possible controller (its peak is its start-up transient at t < 15 s) -- half of it is out of reach
+  for any estimator that also rejects steps. In `cw_drift` (no step, a slow drift) the peak is
+  that noise floor too.
+- **PID baseline**: config/pid.yaml (grid search, noise RMS <= 1 mK). It moves the valve 4-5x as
+  much as the best MPC (last column of the goal check). Its valve travel is not unrealistic for
+  a valve with T_v = 3 s (~1 % of stroke per second), so the table keeps it. At the MPC's valve
+  travel the PID cannot hold the band: with the noise run's travel limited to 8 full strokes per
+  hour (the offset-free MPCs: 6.8-7.6), the best PID of the grid (K_p 1.5/K, T_i 80 s, T_d 0)
+  peaks at 18.9 mK after the cold-water step and the others leave the band or run away
+  (2026-12-13, `python -m rfgun_ros.control.tuning --max-noise-travel 8`, see config/pid.yaml).
+"""
 
 
 def plot_scenario(results: list[RunResult], scenario: str, path: Path) -> None:
@@ -154,6 +199,8 @@ def write_results(results: list[RunResult], md_path: Path, img_dir: Path, comman
         "",
     ]
     parts += goal_check(results) + [""]
+    rf = [rf_heating_rate_mK_s(load_scenario(s)) for s in scen if s == "rf_step"]
+    parts += [LIMITS.format(rate=rf[0] if rf else float("nan")), ""]
     for s in scen:
         parts += [f"![{s}]({rel / f'results_{s}.png'})", ""]
     md_path.parent.mkdir(parents=True, exist_ok=True)

@@ -9,12 +9,18 @@ sensor noise into valve chatter and T_g ripple is not an honest improvement). Re
 
     python -m rfgun_ros.control.tuning
 
+``--max-noise-travel X`` adds a second admissibility limit: the valve travel (sum |Delta
+alpha_v|, full strokes) of the noise run must not exceed X, e.g. the MPC's, to compare the
+controllers at equal valve wear.
+
 Pure module: no rclpy.
 """
 from __future__ import annotations
 
+import argparse
 import itertools
 import logging
+import math
 from dataclasses import dataclass
 
 from rfgun_ros.control.pid import PidController, PidGains
@@ -35,6 +41,8 @@ class PidTrial:
     step_peak_mK: float
     step_rms_mK: float
     noise_rms_mK: float
+    step_travel: float = math.nan      # valve travel of the step run, full strokes
+    noise_travel: float = math.nan     # valve travel of the noise run, full strokes
 
 
 def evaluate(gains: PidGains, step_scenario="cw_step", noise_scenario="noise") -> PidTrial:
@@ -43,28 +51,50 @@ def evaluate(gains: PidGains, step_scenario="cw_step", noise_scenario="noise") -
         sc = load_scenario(name)
         lg = run_closed_loop(sc, PidController(gains))
         res.append(control_quality(lg.t_s, lg.t_g_true, lg.setpoint, lg.valve))
-    return PidTrial(gains, res[0].peak_mK, res[0].rms_mK, res[1].rms_mK)
+    return PidTrial(gains, res[0].peak_mK, res[0].rms_mK, res[1].rms_mK, res[0].valve_travel, res[1].valve_travel)
+
+
+def admissible(t: PidTrial, max_noise_rms_mK: float = 1.0, max_noise_travel: float | None = None) -> bool:
+    """True if the noise run keeps RMS <= ``max_noise_rms_mK`` (mK) and, when given, valve travel
+    <= ``max_noise_travel`` (full strokes)."""
+    if not t.noise_rms_mK <= max_noise_rms_mK:
+        return False
+    return max_noise_travel is None or t.noise_travel <= max_noise_travel
+
+
+def rank_trials(trials, *, max_noise_rms_mK: float = 1.0, max_noise_travel: float | None = None) -> list[PidTrial]:
+    """Trials best first: admissible ones (see :func:`admissible`) before the others, then by
+    the step run's peak and RMS."""
+    return sorted(trials, key=lambda t: (not admissible(t, max_noise_rms_mK, max_noise_travel), t.step_peak_mK,
+                                         t.step_rms_mK))
 
 
 def grid_search_pid(kp=KP_GRID, ti=TI_GRID, td=TD_GRID, *, max_noise_rms_mK: float = 1.0,
-                    tracking_time_s: float = 20.0) -> list[PidTrial]:
-    """All trials, best first (admissible by noise RMS, then by peak of the step run)."""
+                    max_noise_travel: float | None = None, tracking_time_s: float = 20.0) -> list[PidTrial]:
+    """All trials, best first (:func:`rank_trials`)."""
     trials = []
     for k, i, d in itertools.product(kp, ti, td):
         g = PidGains(kp_per_K=k, ti_s=i, td_s=d, tracking_time_s=tracking_time_s)
         trials.append(evaluate(g))
-        log.info("kp=%g ti=%g td=%g: peak %.2f mK, noise RMS %.3f mK", k, i, d, trials[-1].step_peak_mK,
-                 trials[-1].noise_rms_mK)
-    return sorted(trials, key=lambda t: (t.noise_rms_mK > max_noise_rms_mK, t.step_peak_mK, t.step_rms_mK))
+        log.info("kp=%g ti=%g td=%g: peak %.2f mK, noise RMS %.3f mK, noise travel %.2f", k, i, d,
+                 trials[-1].step_peak_mK, trials[-1].noise_rms_mK, trials[-1].noise_travel)
+    return rank_trials(trials, max_noise_rms_mK=max_noise_rms_mK, max_noise_travel=max_noise_travel)
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m rfgun_ros.control.tuning", description=__doc__.splitlines()[0])
+    ap.add_argument("--max-noise-rms-mK", type=float, default=1.0, help="noise-run RMS limit, mK (default 1)")
+    ap.add_argument("--max-noise-travel", type=float, default=None,
+                    help="noise-run valve travel limit, full strokes (default: none)")
+    args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    best = grid_search_pid()
+    best = grid_search_pid(max_noise_rms_mK=args.max_noise_rms_mK, max_noise_travel=args.max_noise_travel)
     for t in best[:10]:
         g = t.gains
+        ok = "" if admissible(t, args.max_noise_rms_mK, args.max_noise_travel) else " (NOT admissible)"
         print(f"kp={g.kp_per_K:g} 1/K ti={g.ti_s:g} s td={g.td_s:g} s: cw_step peak {t.step_peak_mK:.2f} mK "
-              f"RMS {t.step_rms_mK:.2f} mK, noise RMS {t.noise_rms_mK:.3f} mK")
+              f"RMS {t.step_rms_mK:.2f} mK travel {t.step_travel:.1f}, noise RMS {t.noise_rms_mK:.3f} mK "
+              f"travel {t.noise_travel:.1f}{ok}")
     return 0
 
 

@@ -6,5 +6,6 @@
 * :mod:`.componentwise` (Sec. 4.1), :mod:`.overall` (Sec. 4.2), :mod:`.metrics` (NRMSE fit %),
   :mod:`.plots` (Figs. 8-12), :mod:`.generate` (FLASH-like data sets), :mod:`.cli`.
 
-Pure modules (no rclpy) except the bag *writing* helpers, which serialize with rclpy.
+Pure modules (no rclpy); the bag *writing* helpers build ROS message objects (message packages
+of the ament index) and encode them with ``mcap_ros2`` (deterministic bytes).
 """

@@ -2,9 +2,22 @@
 
 A :class:`Dataset` holds N samples at ``t_k = t_0 + k dt`` (dt about 1 s at FLASH, Sec. 4):
 the six temperatures (degC, measured at t_k), the set point (degC), the applied actuator
-fractions and the average forward power (W), both acting over [t_k, t_k+1) (topics and
-conventions: ``rfgun_ros/topics.py``). Reading needs no rclpy (:func:`rfgun_ros.bag.read_messages`);
-:func:`write_bag` serializes with rclpy.
+fractions and the average forward power (W), both acting over [t_k, t_k+1) (row k of the
+model inputs).
+
+Bag conventions (topics: ``rfgun_ros/topics.py``, as ``plant_sim`` publishes them):
+
+* ``/rfgun/actuators`` stamped t_k is the **readback**: the positions applied over
+  [t_k-1, t_k) (for k = 0 the initial ones). Row k of the Dataset is therefore the readback
+  stamped t_k+1; the last row takes the valve command stamped t_N-1 (clamped to [0, 1]) if the
+  bag has one, else it holds the last readback.
+* ``/rfgun/valve/command`` stamped t_k is applied over [t_k, t_k+1).
+* ``/rfgun/llrf/forward_power`` stamped t_k is the average over [t_k, t_k+1).
+
+Reading needs no rclpy (:func:`rfgun_ros.bag.read_messages`); :func:`write_bag` builds the
+messages with the ROS message classes and encodes them with ``mcap_ros2``'s CDR encoder, which
+zero-fills the alignment padding (rclpy's serializer leaves it uninitialised), so the same
+data give the same bytes.
 """
 from __future__ import annotations
 
@@ -31,6 +44,11 @@ SIGNALS = {
     "forward_power": ("W", "average P_for over [t_k, t_k+1)"),
 }
 REQUIRED = tuple(SIGNALS)
+#: optional: the cavity power in forward-power units, P_for cos^2 psi = P_for / (1 + tan^2 psi)
+#: (eqs. (15), (19)): what an amplitude-loop LLRF holds, measured by its probe channel; carried
+#: as a second joint of the forward-power JointState
+CAVITY_POWER_JOINT = "cavity_power"
+OPTIONAL = {"cavity_power": ("W", "cavity power P_for cos^2 psi over [t_k, t_k+1) (LLRF probe)")}
 #: the shortest data set accepted: a few tank time constants plus the loop delay, s
 MIN_DURATION_S = 1200.0
 
@@ -120,9 +138,10 @@ def load_bag(path: str | Path, *, min_duration_s: float = MIN_DURATION_S) -> Dat
     """
     path = str(path)
     wanted = {**{T.SENSOR_TOPICS[s]: s for s in SENSORS}, T.SETPOINT: "setpoint", T.ACTUATORS: "actuators",
-              T.FORWARD_POWER: "forward_power", T.TRUTH_T_G: "truth"}
+              T.FORWARD_POWER: "forward_power", T.TRUTH_T_G: "truth", T.VALVE_COMMAND: "command"}
     series: dict[str, dict[int, float]] = {k: {} for k in (*SENSORS, "setpoint", "valve", "heater", "pump",
-                                                           "forward_power", "truth")}
+                                                           "forward_power", "truth", "command",
+                                                           "cavity_power")}
     variance: dict[str, list[float]] = {s: [] for s in SENSORS}
     for topic, _type, log_ns, msg in read_messages(path, topics=list(wanted)):
         key = wanted[topic]
@@ -136,6 +155,13 @@ def load_bag(path: str | Path, *, min_duration_s: float = MIN_DURATION_S) -> Dat
             v = T.joint_value(msg, T.FORWARD_POWER_JOINT)
             if v is not None:
                 series["forward_power"][t_ns] = v
+            v = T.joint_value(msg, CAVITY_POWER_JOINT)
+            if v is not None:
+                series["cavity_power"][t_ns] = v
+        elif key == "command":
+            v = T.joint_value(msg, T.VALVE_JOINT)
+            if v is not None:
+                series["command"][t_ns] = v
         else:
             series[key][t_ns] = float(msg.temperature)
             if key in variance:
@@ -153,6 +179,13 @@ def load_bag(path: str | Path, *, min_duration_s: float = MIN_DURATION_S) -> Dat
     for k in REQUIRED:
         d = series[k]
         vals = np.array([d.get(int(t), np.nan) for t in grid])
+        if k in ("valve", "heater", "pump") and vals.size:
+            # readback stamped t_k+1 = applied over [t_k, t_k+1); last row: command or hold
+            last = vals[-1]
+            if k == "valve" and int(grid[-1]) in series["command"]:
+                c = series["command"][int(grid[-1])]
+                last = min(max(c, 0.0), 1.0) if np.isfinite(c) else last
+            vals = np.append(vals[1:], last)
         miss = ~np.isfinite(vals)
         if miss.any():
             log.warning("%s: %s has no sample at %d of %d stamps of %s", path, topic_of[k], int(miss.sum()),
@@ -167,6 +200,12 @@ def load_bag(path: str | Path, *, min_duration_s: float = MIN_DURATION_S) -> Dat
         log.warning("%s: truncating at the first incomplete sample (t = %.3f s)", path, grid[first_bad] * 1e-9)
         grid = grid[:first_bad]
         signals = {k: v[:first_bad] for k, v in signals.items()}
+    if series["cavity_power"]:
+        cp = np.array([series["cavity_power"].get(int(t), np.nan) for t in grid])
+        if np.all(np.isfinite(cp)):
+            signals["cavity_power"] = cp
+        else:
+            log.warning("%s: %s has gaps; not used", path, CAVITY_POWER_JOINT)
     truth = None
     if series["truth"]:
         tv = np.array([series["truth"].get(int(t), np.nan) for t in grid])
@@ -184,44 +223,87 @@ def load_bags(paths: Iterable[str | Path], *, min_duration_s: float = MIN_DURATI
 
 def write_bag(ds: Dataset, path: str | Path, *, t0_ns: int = 0, valve_command: Sequence[float] | None = None,
               overwrite: bool = False) -> int:
-    """Write ``ds`` as a bag with the node graph's topics (imports rclpy); returns the message count."""
-    from rclpy.serialization import serialize_message
+    """Write ``ds`` as a bag with the node graph's topics; returns the message count.
+
+    Row k's actuators (applied over [t_k, t_k+1)) go out as the readback stamped t_k+1; the
+    readback stamped t_0 repeats row 0 (initial positions). Needs the ROS message classes.
+    """
+    s = ds.signals
+    act = np.column_stack([s["valve"], s["heater"], s["pump"]])
+    readback = np.vstack([act[:1], act[:-1]])
+    return write_topics(path, t0_ns + np.array([T.seconds_to_ns(float(t)) for t in ds.t_s], dtype=np.int64),
+                        {k: s[k] for k in SENSORS}, s["setpoint"], readback, s["forward_power"],
+                        variance=ds.variance, truth_t_g=ds.truth_t_g, valve_command=valve_command,
+                        cavity_power_W=s.get("cavity_power"), overwrite=overwrite)
+
+
+def _encoder(type_name: str):
+    """CDR encoder of ``pkg/msg/Name`` that zero-fills padding (mcap_ros2)."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from rfgun_ros.bag import message_definition
+    return serialize_dynamic(type_name, message_definition(type_name))[type_name]
+
+
+def write_topics(path: str | Path, t_ns: np.ndarray, sensors: dict[str, np.ndarray], setpoint: np.ndarray,
+                 actuators_readback: np.ndarray, forward_power_W: np.ndarray, *,
+                 variance: dict[str, float] | None = None, truth_t_g: np.ndarray | None = None,
+                 valve_command: Sequence[float] | None = None, cavity_power_W: np.ndarray | None = None,
+                 overwrite: bool = False) -> int:
+    """Write the identification topics at stamps ``t_ns`` (N,) int ns; returns the message count.
+
+    ``sensors``: the six temperatures (N,) degC by name; ``actuators_readback`` (N, 3):
+    valve, heater, pump applied over [t_k-1, t_k); ``forward_power_W`` (N,): average over
+    [t_k, t_k+1); ``cavity_power_W`` (N,) optional, written as joint ``cavity_power`` of the
+    same message. Deterministic bytes (zero-filled CDR padding).
+    """
     from rosgraph_msgs.msg import Clock
 
     from rfgun_ros.bag import BagWriter, qos_profiles_yaml
+    variance = variance or {}
+    enc_clock = _encoder("rosgraph_msgs/msg/Clock")
+    enc_temp = _encoder("sensor_msgs/msg/Temperature")
+    enc_joint = _encoder("sensor_msgs/msg/JointState")
+
+    def serialize_message(msg) -> bytes:
+        name = type(msg).__name__
+        return {"Clock": enc_clock, "Temperature": enc_temp, "JointState": enc_joint}[name](msg)
 
     def q(kind: str) -> str:
         rel, dur, hist, depth = T.QOS_PROFILES[kind]
         return qos_profiles_yaml(rel, dur, hist, depth)
 
-    s = ds.signals
     with BagWriter(path, overwrite=overwrite) as w:
         w.add_topic(T.CLOCK, "rosgraph_msgs/msg/Clock", q("clock"))
         for sensor in SENSORS:
             w.add_topic(T.SENSOR_TOPICS[sensor], "sensor_msgs/msg/Temperature", q("data"))
         w.add_topic(T.SETPOINT, "sensor_msgs/msg/Temperature", q("data"))
-        if ds.truth_t_g is not None:
+        if truth_t_g is not None:
             w.add_topic(T.TRUTH_T_G, "sensor_msgs/msg/Temperature", q("data"))
         w.add_topic(T.ACTUATORS, "sensor_msgs/msg/JointState", q("data"))
         w.add_topic(T.FORWARD_POWER, "sensor_msgs/msg/JointState", q("command"))
         if valve_command is not None:
             w.add_topic(T.VALVE_COMMAND, "sensor_msgs/msg/JointState", q("command"))
-        for k in range(ds.n):
-            t_ns = t0_ns + T.seconds_to_ns(float(ds.t_s[k]))
+        for k in range(int(t_ns.shape[0])):
+            tk = int(t_ns[k])
             clock = Clock()
-            clock.clock = T.ns_to_stamp(t_ns)
-            w.write_raw(T.CLOCK, serialize_message(clock), t_ns)
+            clock.clock = T.ns_to_stamp(tk)
+            w.write_raw(T.CLOCK, serialize_message(clock), tk)
             for sensor in SENSORS:
-                msg = T.temperature(t_ns, s[sensor][k], ds.variance.get(sensor, 0.0), sensor)
-                w.write_raw(T.SENSOR_TOPICS[sensor], serialize_message(msg), t_ns)
-            w.write_raw(T.SETPOINT, serialize_message(T.temperature(t_ns, s["setpoint"][k], 0.0, "setpoint")), t_ns)
-            if ds.truth_t_g is not None:
-                w.write_raw(T.TRUTH_T_G, serialize_message(T.temperature(t_ns, ds.truth_t_g[k], 0.0, "t_g")), t_ns)
+                msg = T.temperature(tk, float(sensors[sensor][k]), variance.get(sensor, 0.0), sensor)
+                w.write_raw(T.SENSOR_TOPICS[sensor], serialize_message(msg), tk)
+            w.write_raw(T.SETPOINT, serialize_message(T.temperature(tk, float(setpoint[k]), 0.0, "setpoint")), tk)
+            if truth_t_g is not None:
+                w.write_raw(T.TRUTH_T_G, serialize_message(T.temperature(tk, float(truth_t_g[k]), 0.0, "t_g")), tk)
             w.write_raw(T.ACTUATORS, serialize_message(T.joint_state(
-                t_ns, T.ACTUATOR_JOINTS, (s["valve"][k], s["heater"][k], s["pump"][k]))), t_ns)
-            w.write_raw(T.FORWARD_POWER, serialize_message(T.joint_state(
-                t_ns, (T.FORWARD_POWER_JOINT,), (s["forward_power"][k],))), t_ns)
+                tk, T.ACTUATOR_JOINTS, tuple(float(v) for v in actuators_readback[k]))), tk)
+            if cavity_power_W is None:
+                pf_msg = T.joint_state(tk, (T.FORWARD_POWER_JOINT,), (float(forward_power_W[k]),))
+            else:
+                pf_msg = T.joint_state(tk, (T.FORWARD_POWER_JOINT, CAVITY_POWER_JOINT),
+                                       (float(forward_power_W[k]), float(cavity_power_W[k])))
+            w.write_raw(T.FORWARD_POWER, serialize_message(pf_msg), tk)
             if valve_command is not None:
                 w.write_raw(T.VALVE_COMMAND, serialize_message(T.joint_state(
-                    t_ns, (T.VALVE_JOINT,), (valve_command[k],))), t_ns)
+                    tk, (T.VALVE_JOINT,), (float(valve_command[k]),))), tk)
         return w.message_count

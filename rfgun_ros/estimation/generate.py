@@ -4,8 +4,10 @@ The plant is run in closed loop (:func:`rfgun_ros.loop.run_closed_loop`: true pl
 LLRF amplitude loop at 10 pulses per tick, seeded sensor noise) with
 
 * a **true parameter set** that differs from ``config/plant_nominal.yaml`` by the factors of
-  :data:`TRUE_MISMATCH` (a few to 30 %, on every parameter that the data can identify, plus
-  the unidentifiable ones left at nominal so that the flow scale stays the reference);
+  :data:`TRUE_MISMATCH` (a few to 30 %, on every parameter that the data can identify; the
+  unidentifiable ones of :data:`rfgun_ros.estimation.componentwise.FIXED_PARAMS` stay nominal,
+  so that the flow scale and the environment losses are the reference, except the klystron
+  limit, which never acts in the data);
 * the cold-water valve under PI control (the facility's controller) plus small **test moves**:
   a seeded random sequence of valve offsets of +-``move_amplitude`` held 60-300 s;
 * **RF**: forward-power steps of +-3-5 % and short trips (RF off for a few seconds);
@@ -35,7 +37,6 @@ log = logging.getLogger(__name__)
 TRUE_MISMATCH = {
     "pipe_water_volume_m3": 1.10,
     "k_pipe_gun_W_K": 0.92,
-    "k_gun_env_W_K": 1.30,
     "gun_copper_volume_m3": 1.06,
     "loaded_impedance_ohm": 0.97,     # coupling / power-meter calibration: 3 % less heat per W
     "detuning_coeff_per_K": 1.10,
@@ -154,6 +155,11 @@ def generate(spec: GenerationSpec, progress: Callable[[int, int], None] | None =
     sig["heater"] = np.array([sc.inputs_at(m.t_s).heater_fraction for m in ms])
     sig["pump"] = np.array([sc.inputs_at(m.t_s).pump_fraction for m in ms])
     sig["forward_power"] = logd.p_for_W.copy()             # average over [t_k, t_k+1)
+    # the LLRF probe: cavity power in forward-power units, P_for / (1 + tan^2 psi(T_g(t_k)))
+    # (eqs. (15), (18), (19)); the plant dissipates R_L/R_sh times this while not saturated
+    tp = true_params(spec)
+    tan = tp.detuning_coeff_per_K * (logd.t_g_true - logd.setpoint)
+    sig["cavity_power"] = logd.p_for_W / (1.0 + tan * tan)
     var = {s: spec.noise_std_K ** 2 for s in ("t_g", "t_1", "t_2", "t_3", "t_4", "t_cw")}
     ds = Dataset(logd.t_s.copy(), sig, var, logd.t_g_true.copy(), f"generated:{spec.name}")
     return ds, logd.valve.copy()

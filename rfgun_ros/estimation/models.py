@@ -98,17 +98,29 @@ def _check_inputs(inputs: np.ndarray) -> np.ndarray:
     return u
 
 
-def initial_state(y0: Sequence[float], u0: Sequence[float], c: Coeffs) -> np.ndarray:
+def initial_state(y0: Sequence[float], u0: Sequence[float], c: Coeffs, t_x0: float | None = None) -> np.ndarray:
     """State (5, P) at t_0 from the first measurements ``y0`` = (T_g, T_1, T_2, T_3, T_4) degC.
 
     valve_filt = alpha_v (valve at rest); the unmeasured tank outlet T_x from inverting the
-    mixing eq. (31): T_x = (T_4 (V_k + V_cw) - V_cw T_cw) / V_k.
+    mixing eq. (31): T_x = (T_4 (V_k + V_cw) - V_cw T_cw) / V_k, or ``t_x0`` (degC) if given
+    (e.g. T_3 for a data set that starts in steady state: the inversion amplifies the noise of
+    T_4 and T_cw and any valve jitter, and the circuit remembers T_x for ~1000 s).
     """
     p = c.cw.shape[0]
     vk = u0[U_AP] * c.vk_max
     vcw = u0[U_AV] * c.vcw_max
-    t_x = (y0[4] * (vk + vcw) - vcw * u0[U_TCW]) / vk
+    t_x = (y0[4] * (vk + vcw) - vcw * u0[U_TCW]) / vk if t_x0 is None else np.full(p, float(t_x0))
     return np.vstack([np.full(p, y0[0]), np.full(p, y0[1]), np.full(p, u0[U_AV]), t_x, np.full(p, y0[3])])
+
+
+def _detune_source(t_g_detune: np.ndarray | None, n: int) -> np.ndarray | None:
+    """Validated (N,) T_g samples (degC) for the per-tick detuning, or None (model's own T_g)."""
+    if t_g_detune is None:
+        return None
+    a = np.asarray(t_g_detune, dtype=float)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ModelError(f"t_g_detune: expected {n} finite T_g samples in degC, got shape {a.shape}")
+    return a
 
 
 def _taps(delay: np.ndarray, offset: float, h: float):
@@ -141,7 +153,9 @@ def _substeps(dt_s: float, step_s: float) -> tuple[float, int]:
 
 def simulate_overall(pp: Mapping[str, np.ndarray], inputs: np.ndarray, dt_s: float, *,
                      x0: np.ndarray | None = None, y0: Sequence[float] | None = None,
-                     step_s: float = 0.5, detune_per_tick: bool = True) -> np.ndarray:
+                     step_s: float = 0.5, detune_per_tick: bool = True,
+                     t_g_detune: np.ndarray | None = None, t_g_var: float = 0.0,
+                     t_x0: float | None = None) -> np.ndarray:
     """Closed-circuit model (Sec. 4.2) for P parameter sets; returns outputs (P, 5, N) in degC.
 
     ``inputs`` (N, 6): row k acts over [t_k, t_k+1); output k is the sensor value at t_k
@@ -149,13 +163,20 @@ def simulate_overall(pp: Mapping[str, np.ndarray], inputs: np.ndarray, dt_s: flo
     (first measurements, :func:`initial_state`). ``detune_per_tick``: the amplitude-loop LLRF
     set the tick's forward power for the detuning at T_g(t_k) and holds |V_cav|
     (:meth:`rfgun_ros.model.plant.GunPlant.derivatives` with ``t_detune``); False: eq. (19)
-    with the continuous T_g (P_for held, eq. (40) fit or open loop).
+    with the continuous T_g (P_for held, eq. (40) fit or open loop). ``t_g_detune`` (N,) degC:
+    take the tick's detuning from these (measured) T_g(t_k) instead of the model's own T_g
+    (:func:`_detune_source`): the recorded P_for already holds the LLRF's answer to the real
+    detuning, and feeding it back through the model's T_g puts the model on the fold of eq. (19).
+    ``t_g_var`` (K^2): noise variance of ``t_g_detune``; tan^2 psi is computed as
+    alpha^2 ((T_g - T_g,SP)^2 - t_g_var), the unbiased estimate (1 mK of noise would otherwise
+    remove alpha^2 sigma^2 = 0.07 % = 20 W of dissipated power, a 6 mK offset).
     """
     u = _check_inputs(inputs)
     c = coeffs(pp)
     n = u.shape[0]
+    tgd = _detune_source(t_g_detune, n)
     h, nsub = _substeps(dt_s, step_s)
-    x = initial_state(y0, u[0], c) if x0 is None else np.array(x0, dtype=float)
+    x = initial_state(y0, u[0], c, t_x0) if x0 is None else np.array(x0, dtype=float)
     p = x.shape[1]
     d_tot = c.d21 + c.d32
     taps_in = (_taps(d_tot, 0.0, h), _taps(d_tot, 0.5 * h, h), _taps(d_tot, h, h))
@@ -194,8 +215,8 @@ def simulate_overall(pp: Mapping[str, np.ndarray], inputs: np.ndarray, dt_s: flo
         if k == n - 1:
             break
         if detune_per_tick and p_for > 0.0:
-            tk = alpha * (x0_ - t_sp)
-            p_req = p_for / (1.0 + tk * tk)
+            tk = alpha * ((x0_ if tgd is None else tgd[k]) - t_sp)               # eq. (18) at t_k
+            p_req = p_for / (1.0 + tk * tk - (0.0 if tgd is None else t_g_var) * alpha * alpha)
         else:
             p_req = None
         qh = qh_c * a_h
@@ -248,16 +269,19 @@ def valve_filtered(valve: np.ndarray, v0: float, inv_tv: np.ndarray, dt_s: float
 
 
 def simulate_gun(pp: Mapping[str, np.ndarray], inputs: np.ndarray, t_4: np.ndarray, dt_s: float, *,
-                 y0: Sequence[float], step_s: float = 0.5, detune_per_tick: bool = True) -> np.ndarray:
+                 y0: Sequence[float], step_s: float = 0.5, detune_per_tick: bool = True,
+                 t_g_detune: np.ndarray | None = None, t_g_var: float = 0.0) -> np.ndarray:
     """Gun part (Sec. 4.1): T_g, T_1 from measured T_4 (N,), flow, set point, P_for; (P, 2, N).
 
     The flow dot V_g = alpha_p dot V_k,max + valve_filt dot V_cw,max (eqs. (25), (28), (30))
     is computed from the actuator signals with the valve lag of eq. (29) (exact within a tick);
-    T_4 is linear between its samples. RK4 with ``step_s``.
+    T_4 is linear between its samples. RK4 with ``step_s``. ``t_g_detune``, ``t_g_var``: as in
+    :func:`simulate_overall` (the measured T_g for the tick's detuning; use it with recorded data).
     """
     u = _check_inputs(inputs)
     c = coeffs(pp)
     n = u.shape[0]
+    tgd = _detune_source(t_g_detune, n)
     h, nsub = _substeps(dt_s, step_s)
     p = c.cw.shape[0]
     vf = valve_filtered(u[:, U_AV], float(u[0, U_AV]), c.inv_tv, dt_s)
@@ -278,8 +302,8 @@ def simulate_gun(pp: Mapping[str, np.ndarray], inputs: np.ndarray, t_4: np.ndarr
         vf0 = vf[:, k]
         t4a, t4b = t4[k], t4[k + 1]
         if detune_per_tick and p_for > 0.0:
-            tk = alpha * (g - t_sp)
-            p_req = p_for / (1.0 + tk * tk)
+            tk = alpha * ((g if tgd is None else tgd[k]) - t_sp)                          # eq. (18) at t_k
+            p_req = p_for / (1.0 + tk * tk - (0.0 if tgd is None else t_g_var) * alpha * alpha)
         else:
             p_req = None
 
@@ -341,10 +365,10 @@ def _first_order(e: np.ndarray, drive: np.ndarray, x0: float) -> np.ndarray:
 
 
 def simulate_circuit(pp: Mapping[str, np.ndarray], inputs: np.ndarray, t_1: np.ndarray, dt_s: float, *,
-                     y0: Sequence[float]) -> np.ndarray:
+                     y0: Sequence[float], t_x0: float | None = None) -> np.ndarray:
     """Circuit part (Sec. 4.1): T_2, T_3, T_4 (P, 3, N) from measured T_1 (N,), T_cw and actuators.
 
-    ``y0`` = first measurements (T_g, T_1, T_2, T_3, T_4). Per tick the flows are held (pump
+    ``y0`` = first measurements (T_g, T_1, T_2, T_3, T_4); ``t_x0`` as in :func:`initial_state`. Per tick the flows are held (pump
     row k); the heater inlet T_1(t - T_d21 - T_d32) and the tank inlet T_3 are taken at the
     middle of the tick (second order); the valve lag is exact.
     """
@@ -356,7 +380,7 @@ def simulate_circuit(pp: Mapping[str, np.ndarray], inputs: np.ndarray, t_1: np.n
     vk = u[:, U_AP][None, :] * c.vk_max[:, None]                            # eq. (25), (P, N)
     vf = valve_filtered(u[:, U_AV], float(u[0, U_AV]), c.inv_tv, dt_s)     # eq. (29)
     vcw = vf * c.vcw_max[:, None]                                          # eq. (28)
-    x_init = initial_state(y0, u[0], c)
+    x_init = initial_state(y0, u[0], c, t_x0)
     out = np.empty((p, 3, n))
     for i in range(p):
         out[i, 0] = _delayed(t1, c.d21[i] / dt_s)                          # eq. (20)
@@ -372,4 +396,86 @@ def simulate_circuit(pp: Mapping[str, np.ndarray], inputs: np.ndarray, t_1: np.n
         out[i, 2] = (vk[i] * tx + vcw[i] * u[:, U_TCW]) / (vk[i] + vcw[i])  # eq. (31), erratum 2
     if not np.all(np.isfinite(out)):
         raise ModelError("circuit simulation gave non-finite temperatures")
+    return out
+
+
+def saturation_margin(pp: Mapping[str, np.ndarray], inputs: np.ndarray, t_g: np.ndarray) -> float:
+    """Smallest P_max / (P_for (1 + tan^2 psi)) over the ticks and columns, with psi from ``t_g``.
+
+    > 1: the klystron never saturates for the recorded T_g (the dissipated power of each tick
+    is then R_L/R_sh P_for/(1 + tan^2 psi), eq. (19) with the LLRF's |V_cav| held).
+    """
+    u = np.asarray(inputs, dtype=float)
+    tk = pp["detuning_coeff_per_K"][:, None] * (np.asarray(t_g, float)[None, :] - u[None, :, U_SP])
+    pf = np.maximum(u[None, :, U_PF], 1e-300)
+    return float(np.min(pp["klystron_max_power_W"][:, None] / (pf * (1.0 + tk * tk))))
+
+
+def simulate_gun_exact(pp: Mapping[str, np.ndarray], inputs: np.ndarray, t_4: np.ndarray, dt_s: float, *,
+                       y0: Sequence[float], t_g_detune: np.ndarray, t_g_var: float = 0.0) -> np.ndarray:
+    """Gun part (Sec. 4.1) by exact discretisation per tick; (P, 2, N) T_g, T_1 in degC.
+
+    With the tick's detuning from the measured ``t_g_detune`` and the klystron not saturated
+    (:func:`saturation_margin` > 1), eqs. (4), (6) are linear in (T_g, T_1) over a tick:
+    x' = M x + f0 + f1 tau with the dissipated power R_L/R_sh P_for/(1 + tan^2 psi_k) and
+    T_4 linear in tau. With the flow dot V_g held at its tick average (valve lag eq. (29)
+    averaged exactly), x(t_k+1) = Phi x(t_k) + Gamma0 f0 + Gamma1 f1, Phi = e^{M dt},
+    Gamma0 = M^-1 (Phi - I), Gamma1 = M^-1 (Gamma0 - dt I); the 2x2 exponential in closed form
+    (M has real distinct eigenvalues: both couplings are positive). All ticks and columns are
+    computed at once; only the 2-state recursion runs over N. Agrees with :func:`simulate_gun`
+    to its RK4 error plus the flow averaging (< 1e-4 K on FLASH-like data with the noisy valve
+    moves of a PI loop; 1e-6 K for smooth inputs). ``t_g_var``: as in :func:`simulate_overall`.
+    """
+    u = _check_inputs(inputs)
+    c = coeffs(pp)
+    n = u.shape[0]
+    tgd = _detune_source(t_g_detune, n)
+    if tgd is None:
+        raise ModelError("simulate_gun_exact needs t_g_detune (the measured T_g, degC)")
+    if saturation_margin(pp, u, tgd) <= 1.0:
+        raise ModelError("simulate_gun_exact: the klystron saturates in the data; use simulate_gun")
+    t4 = np.asarray(t_4, dtype=float)
+    vf = valve_filtered(u[:, U_AV], float(u[0, U_AV]), c.inv_tv, dt_s)[:, :-1]      # (P, N-1) at t_k
+    a_v = u[None, :-1, U_AV]
+    tv = 1.0 / c.inv_tv[:, None]
+    vf_avg = a_v + (vf - a_v) * tv / dt_s * (1.0 - np.exp(-dt_s / tv))             # eq. (29), mean over tick
+    vg = u[None, :-1, U_AP] * c.vk_max[:, None] + vf_avg * c.vcw_max[:, None]      # eqs. (25), (28), (30)
+    tk = c.alpha[:, None] * (tgd[None, :-1] - u[None, :-1, U_SP])
+    col2 = lambda a: np.asarray(a)[:, None]                                        # noqa: E731
+    pd = c.ratio[:, None] * u[None, :-1, U_PF] / (1.0 + tk * tk - t_g_var * col2(c.alpha) ** 2)  # eqs. (7), (19)
+    col = lambda a: np.asarray(a)[:, None]                                         # noqa: E731
+    m11 = -(col(c.kcg) + col(c.kge)) * col(c.inv_cg) + 0.0 * vg                    # eq. (6)
+    m12 = col(c.kcg) * col(c.inv_cg) + 0.0 * vg
+    m21 = col(c.kcg_c) + 0.0 * vg                                                  # eq. (4)
+    m22 = -(vg * col(c.inv_vc) + col(c.kce_c) + col(c.kcg_c))
+    f0g = (pd + col(c.kge) * col(c.t_env)) * col(c.inv_cg)
+    f0r = vg * col(c.inv_vc) * t4[None, :-1] + col(c.kce_c) * col(c.t_env)
+    f1r = vg * col(c.inv_vc) * (t4[None, 1:] - t4[None, :-1]) / dt_s
+    tr, det = m11 + m22, m11 * m22 - m12 * m21
+    disc = np.sqrt(np.maximum(0.25 * tr * tr - det, 0.0))
+    l1, l2 = 0.5 * tr + disc, 0.5 * tr - disc
+    e1, e2 = np.exp(l1 * dt_s), np.exp(l2 * dt_s)
+    a0 = (l1 * e2 - l2 * e1) / (l1 - l2)                                           # e^{M dt} = a0 I + a1 M
+    a1 = (e1 - e2) / (l1 - l2)
+    p11, p12, p21, p22 = a0 + a1 * m11, a1 * m12, a1 * m21, a0 + a1 * m22
+    i11, i12, i21, i22 = m22 / det, -m12 / det, -m21 / det, m11 / det             # M^-1
+    g11, g12, g21, g22 = (i11 * (p11 - 1) + i12 * p21, i11 * p12 + i12 * (p22 - 1),
+                          i21 * (p11 - 1) + i22 * p21, i21 * p12 + i22 * (p22 - 1))   # Gamma0
+    # Gamma1 = M^-1 (Gamma0 - dt I); only its second column is needed (f1 drives T_1 only)
+    h12, h22 = i11 * g12 + i12 * (g22 - dt_s), i21 * g12 + i22 * (g22 - dt_s)
+    wg = g11 * f0g + g12 * f0r + h12 * f1r
+    wr = g21 * f0g + g22 * f0r + h22 * f1r
+    p = c.cw.shape[0]
+    out = np.empty((p, 2, n))
+    g = np.full(p, float(y0[0]))
+    r = np.full(p, float(y0[1]))
+    out[:, 0, 0], out[:, 1, 0] = g, r
+    # the recursion over ticks, columns at once (ascontiguous rows for speed)
+    P11, P12, P21, P22, WG, WR = (np.ascontiguousarray(a.T) for a in (p11, p12, p21, p22, wg, wr))
+    for k in range(n - 1):
+        g, r = P11[k] * g + P12[k] * r + WG[k], P21[k] * g + P22[k] * r + WR[k]
+        out[:, 0, k + 1] = g
+        out[:, 1, k + 1] = r
+    if not np.all(np.isfinite(out)):
+        raise ModelError("gun simulation diverged (non-finite temperatures) for some parameter set")
     return out

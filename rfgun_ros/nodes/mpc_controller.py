@@ -16,7 +16,7 @@ from rfgun_ros import topics
 from rfgun_ros.control.config import VARIANTS, load_mpc_config
 from rfgun_ros.control.mpc import MpcController
 from rfgun_ros.model.parameters import load_nominal, load_plant_params
-from rfgun_ros.nodes.common import ERROR, OK, WARN, ControllerNode, Param, one_of, positive, run
+from rfgun_ros.nodes.common import ERROR, OK, WARN, ControllerNode, Param, nonneg, one_of, positive, run
 from rfgun_ros.scenario import load_scenario
 
 
@@ -29,6 +29,8 @@ class MpcControllerNode(ControllerNode):
         "model_params_file": Param("", "plant parameter YAML of the controller's model "
                                    "('' = the scenario's parameter file, or the nominal one)", read_only=True),
         "scenario": Param("", "scenario whose parameter file is the model ('' = nominal)", read_only=True),
+        "solver_time_limit_s": Param(0.0, "OSQP run-time limit per solve in wall s (0 = none); a time-out "
+                                     "counts as a failed solve", nonneg, read_only=True),
         "diagnostics_period_s": Param(10.0, "plant s between diagnostics messages", positive),
         "stats_file": Param("", "write publish counts here (JSON) at exit"),
     }
@@ -48,7 +50,7 @@ class MpcControllerNode(ControllerNode):
                                f"Hu {self.cfg.control_horizon}, Ts {self.cfg.sample_time_s} s")
 
     def make_controller(self):
-        return MpcController(self.cfg, self.model_params)
+        return MpcController(self.cfg, self.model_params, time_limit_s=self.p("solver_time_limit_s"))
 
     def after_update(self, t_ns, m, cmd) -> None:
         info = self.controller.last_info
@@ -65,10 +67,11 @@ class MpcControllerNode(ControllerNode):
         values = {"status": info.status, "solve_time_ms": f"{info.solve_time_s * 1e3:.4f}",
                   "step_time_ms": f"{info.step_time_s * 1e3:.4f}", "iterations": info.iterations,
                   "saturated": info.saturated, "failures": info.failures, "valve_command": f"{cmd:.6f}",
-                  "variant": self.cfg.variant}
+                  "variant": self.cfg.variant, "fallback": info.fallback}
         values.update({f"disturbance_{k}": f"{v:.6g}" for k, v in info.disturbances.items()})
         self.publish_diagnostics(t_ns, level, "running" if level == OK else
-                                 ("saturated" if info.ok else "solver failed: holding valve"), values)
+                                 ("saturated" if info.ok else f"solver failed: {info.fallback.replace('_', ' ')}"),
+                                 values)
 
 
 def main(args=None) -> int:

@@ -6,10 +6,22 @@ power) and integrate to t_k+1 (rfgun_ros.loop.PlantRunner). Lockstep mode waits 
 takes (warning and re-sending the tick after ``answer_timeout_s``, never skipping); real-time
 mode ticks on the wall clock (period / rate_factor) and treats a missing answer as a missed
 deadline: the last command is held and counted.
+
+Faults (docs/faults.md): commands are checked before they are applied (non-finite: rejected, the
+last valid command is held; outside [0, 1]: clamped; from any node but ``controller_node``:
+ignored), each counted on /diagnostics; a publisher on the valve topic other than the controller
+is reported as an intruder. A controller or LLRF emulator that stops answering (process gone from
+the graph after ``answer_timeout_s``, or silent for ``lost_timeout_s``) is *lost*: lockstep then
+advances without it at ``lost_tick_period_s`` wall s per tick, holding the last valid command (the
+last forward power) -- and after ``command_hold_s`` of plant time without a valid valve command
+the valve goes to ``safe_valve``. When it answers again it is back and lockstep waits for it as
+before. ``sensor_faults`` injects sensor faults into the published readings (tests, drills).
 """
 from __future__ import annotations
 
+import math
 import time
+from collections import deque
 from pathlib import Path
 
 from rosgraph_msgs.msg import Clock
@@ -17,12 +29,85 @@ from sensor_msgs.msg import JointState, Temperature
 from std_srvs.srv import Trigger
 
 from rfgun_ros import topics
-from rfgun_ros.errors import ModelError
+from rfgun_ros.errors import ConfigError, ModelError
 from rfgun_ros.loop import PlantRunner
 from rfgun_ros.model.parameters import load_plant_params
 from rfgun_ros.model.simulate import DEFAULT_STEP_S
 from rfgun_ros.nodes.common import ERROR, OK, WARN, Param, ParamNode, nonneg, one_of, positive, run
 from rfgun_ros.scenario import load_scenario
+
+SENSOR_FAULT_KINDS = ("nan", "inf", "range", "frozen", "dropout")
+OUT_OF_RANGE_DEGC = 500.0   # the reading a "range" fault publishes (beyond any physical gun temperature)
+
+
+def parse_sensor_faults(text: str) -> list[tuple[str, str, float, float]]:
+    """``"t_g:dropout:100:130; t_1:nan:50:60"`` -> [(sensor, kind, start_s, end_s)], active for
+    start_s <= t < end_s (plant s). Raises ConfigError naming the entry."""
+    out = []
+    for item in (x.strip() for x in text.split(";")):
+        if not item:
+            continue
+        parts = [x.strip() for x in item.split(":")]
+        if len(parts) != 4:
+            raise ConfigError(f"sensor_faults entry {item!r}: expected sensor:kind:start_s:end_s")
+        sensor, kind, a, b = parts
+        if sensor not in topics.SENSOR_NAMES:
+            raise ConfigError(f"sensor_faults entry {item!r}: sensor {sensor!r} not in {list(topics.SENSOR_NAMES)}")
+        if kind not in SENSOR_FAULT_KINDS:
+            raise ConfigError(f"sensor_faults entry {item!r}: kind {kind!r} not in {list(SENSOR_FAULT_KINDS)}")
+        try:
+            t0, t1 = float(a), float(b)
+        except ValueError:
+            raise ConfigError(f"sensor_faults entry {item!r}: start_s/end_s must be numbers in s") from None
+        if not (math.isfinite(t0) and math.isfinite(t1) and 0 <= t0 < t1):
+            raise ConfigError(f"sensor_faults entry {item!r}: expected 0 <= start_s < end_s (s)")
+        out.append((sensor, kind, t0, t1))
+    return out
+
+
+def _faults_spec(v) -> str | None:
+    if not isinstance(v, str):
+        return "expected a string sensor:kind:start_s:end_s[;...]"
+    try:
+        parse_sensor_faults(v)
+    except ConfigError as exc:
+        return str(exc)
+    return None
+
+
+def parse_valve_faults(text: str) -> list[tuple[float, float]]:
+    """``"stuck:100:130; stuck:500:510"`` -> [(start_s, end_s)]: the valve does not move (keeps the
+    position it had at start_s) for start_s <= t < end_s. Raises ConfigError naming the entry."""
+    out = []
+    for item in (x.strip() for x in text.split(";")):
+        if not item:
+            continue
+        parts = [x.strip() for x in item.split(":")]
+        if len(parts) != 3 or parts[0] != "stuck":
+            raise ConfigError(f"valve_faults entry {item!r}: expected stuck:start_s:end_s")
+        try:
+            t0, t1 = float(parts[1]), float(parts[2])
+        except ValueError:
+            raise ConfigError(f"valve_faults entry {item!r}: start_s/end_s must be numbers in s") from None
+        if not (math.isfinite(t0) and math.isfinite(t1) and 0 <= t0 < t1):
+            raise ConfigError(f"valve_faults entry {item!r}: expected 0 <= start_s < end_s (s)")
+        out.append((t0, t1))
+    return out
+
+
+def _valve_faults_spec(v) -> str | None:
+    if not isinstance(v, str):
+        return "expected a string stuck:start_s:end_s[;...]"
+    try:
+        parse_valve_faults(v)
+    except ConfigError as exc:
+        return str(exc)
+    return None
+
+
+def _safe_valve(v) -> str | None:
+    ok = isinstance(v, (int, float)) and math.isfinite(v) and (v == -1 or 0.0 <= v <= 1.0)
+    return None if ok else "expected a valve fraction in [0, 1], or -1 for the trim valve"
 
 
 class PlantSim(ParamNode):
@@ -44,6 +129,22 @@ class PlantSim(ParamNode):
         "seed": Param(-1, "sensor-noise seed (-1 = the scenario's)"),
         "stats_file": Param("", "write publish counts and run figures here (JSON) at exit"),
         "linger_s": Param(1.0, "wall s to keep publishers alive after the last tick", nonneg),
+        "controller_node": Param("", "name of the only node whose valve commands are applied ('' = the single "
+                                 "publisher on the valve topic when the plant starts)", read_only=True),
+        "hold_average_s": Param(10.0, "plant s: the held command is the mean of the valid commands applied "
+                                "over this window before the loss (0 = the last command as it was)", nonneg),
+        "command_hold_s": Param(30.0, "plant s the last valid valve command is held without a new one, "
+                                "then the valve goes to safe_valve", nonneg),
+        "safe_valve": Param(-1.0, "valve fraction applied after command_hold_s without a valid command "
+                            "(-1 = the scenario's trim valve)", _safe_valve),
+        "lost_timeout_s": Param(30.0, "lockstep: wall s without an answer after which an answering node still "
+                                "in the graph is treated as lost", positive),
+        "lost_tick_period_s": Param(0.05, "lockstep: wall s per tick while an answering node is lost", positive),
+        "sensor_faults": Param("", "injected sensor faults 'sensor:kind:start_s:end_s;...', kind in "
+                               + "|".join(SENSOR_FAULT_KINDS) + " (plant s; tests and drills)", _faults_spec,
+                               read_only=True),
+        "valve_faults": Param("", "injected valve faults 'stuck:start_s:end_s;...': the valve keeps its position "
+                              "(plant s; tests and drills)", _valve_faults_spec, read_only=True),
     }
 
     def __init__(self):
@@ -77,6 +178,27 @@ class PlantSim(ParamNode):
         self.missed = {"valve_command": 0, "forward_power": 0}
         self.resent = 0
         self.missed_ticks: list = []
+        # ---- fault handling state (docs/faults.md) ----
+        self.trim_valve = self.runner.valve_applied
+        self.faults = parse_sensor_faults(self.p("sensor_faults"))
+        self.valve_faults = parse_valve_faults(self.p("valve_faults"))
+        self.stuck_at: float | None = None
+        self.frozen_value: dict[str, float] = {}
+        self.answered = {"valve_command": False, "forward_power": False}
+        self.lost = {"valve_command": False, "forward_power": False}
+        self.last_valid_cmd_t_s = 0.0     # plant s: end of the interval of the last valid valve command
+        self.recent_cmds: deque = deque()   # (t_s, valve) of the valid commands of the hold window
+        self.hold_value = None             # the valve held while no valid command comes
+        self.last_supervise = 0.0
+        self.valve_state = "ok"           # ok | holding | safe
+        self.controller = self.p("controller_node")
+        self.counts = {"rejected_valve_command": 0, "clamped_valve_command": 0, "foreign_valve_command": 0,
+                       "rejected_forward_power": 0, "lost_events": 0, "safe_valve_ticks": 0, "held_ticks": 0,
+                       "held_forward_power_ticks": 0}
+        self.intruders: set[str] = set()
+        self.events: list = []            # [tick, event, detail], first 200 (stats file)
+        self.tick_published = 0.0
+        self.next_graph_check = 0.0
         self.next_diag_ns = 0
         self.t_wall0 = 0.0
         self.done_since = None
@@ -99,9 +221,19 @@ class PlantSim(ParamNode):
         pubs = [self.pub_clock, self.pub_sp, self.pub_truth, self.pub_act, *self.pub_sensor.values()]
         return all(p.get_subscription_count() >= self.count_subscribers(p.topic_name) for p in pubs)
 
+    def _valve_publishers(self) -> set[str]:
+        return {i.node_name for i in self.get_publishers_info_by_topic(topics.VALVE_COMMAND)}
+
     def _ready(self) -> bool:
-        if self.p("require_controller") and self.count_publishers(topics.VALVE_COMMAND) < 1:
-            return False
+        if self.p("require_controller"):
+            names = self._valve_publishers()
+            if not self.controller:
+                if len(names) != 1:
+                    return False      # none yet, or ambiguous: wait (intruders are reported once running)
+                self.controller = next(iter(names))
+                self.get_logger().info(f"applying valve commands of node '{self.controller}' only")
+            elif self.controller not in names:
+                return False
         if self.p("require_llrf") and self.count_publishers(topics.FORWARD_POWER) < 1:
             return False
         return True
@@ -118,6 +250,8 @@ class PlantSim(ParamNode):
 
     def _supervise(self) -> None:
         now = time.monotonic()
+        stalled = now - self.last_supervise > 0.5
+        self.last_supervise = now
         if not self.started:
             if (self.p("autostart") or self.start_requested) and self._ready() and self._matched():
                 self._start()
@@ -130,14 +264,92 @@ class PlantSim(ParamNode):
             elif now - self.done_since >= self.p("linger_s"):
                 self.done = True
             return
-        if self.p("mode") == "lockstep" and self.current is not None \
-                and now - self.wait_since > self.p("answer_timeout_s"):
-            missing = self._missing()
+        if now >= self.next_graph_check:
+            self.next_graph_check = now + 1.0
+            self._check_intruders()
+        if self.p("mode") != "lockstep" or self.current is None:
+            return
+        if stalled:
+            # this process itself did not run for a while (e.g. DDS blocked in a write to a killed
+            # peer): let pending answers be processed before judging anyone lost
+            return
+        missing = self._missing()
+        waited = now - self.tick_published
+        for name in missing:
+            if self.lost[name] or waited <= self.p("answer_timeout_s"):
+                continue
+            if not self._present(name) or waited > self.p("lost_timeout_s"):
+                self._set_lost(name, True, f"no answer for {waited:.1f} s wall"
+                               + ("" if self._present(name) else ", node gone from the graph"))
+        missing = self._missing()
+        if missing and all(self.lost[n] for n in missing):
+            if waited >= self.p("lost_tick_period_s"):
+                self._advance()
+            return
+        if missing and now - self.wait_since > self.p("answer_timeout_s"):
             self.get_logger().warning(f"tick {self.runner.k} (t = {self.runner.t_s:.0f} s): still waiting for "
                                       f"{', '.join(missing)} after {now - self.wait_since:.1f} s; re-sending")
             self.resent += 1
             self._publish_measurements(self.current)
             self.wait_since = now
+
+    # ---- faults ----------------------------------------------------------------------------------
+    def _event(self, event: str, detail: str = "") -> None:
+        if len(self.events) < 200:
+            self.events.append([self.runner.k, event, detail])
+
+    def _present(self, name: str) -> bool:
+        if name == "valve_command":
+            return self.controller in self._valve_publishers()
+        return self.count_publishers(topics.FORWARD_POWER) > 0
+
+    def _set_lost(self, name: str, lost: bool, why: str) -> None:
+        if self.lost[name] == lost:
+            return
+        self.lost[name] = lost
+        who = f"controller '{self.controller}'" if name == "valve_command" else "LLRF emulator"
+        if lost:
+            self.counts["lost_events"] += 1
+            what = ("holding the last valve command, then the safe valve" if name == "valve_command"
+                    else "holding the last forward power")
+            self.get_logger().error(f"tick {self.runner.k}: {who} lost ({why}); {what}")
+        else:
+            self.get_logger().warning(f"tick {self.runner.k}: {who} answers again; lockstep waits for it")
+        self._event(f"{name}_{'lost' if lost else 'back'}", why)
+        self.next_diag_ns = 0     # report the change now
+
+    def _check_intruders(self, claimed: str = "") -> None:
+        """Publishers on the valve topic other than the controller (graph), and the frame_id a
+        foreign command claims (``claimed``), are intruders: reported once each."""
+        if not self.controller:
+            return
+        # (a just-discovered endpoint may not have its node name yet: judged at the next check)
+        others = self._valve_publishers() - {self.controller, "_NODE_NAME_UNKNOWN_"}
+        if claimed:
+            others.add(claimed)
+        new = others - self.intruders
+        if new:
+            self.get_logger().error(f"intruder(s) publishing on {topics.VALVE_COMMAND}: {sorted(new)}; only "
+                                    f"'{self.controller}' is applied")
+            self.intruders |= new
+            self._event("intruder", ",".join(sorted(new)))
+            self.next_diag_ns = 0
+
+    def _sensor_value(self, s: str, v: float, t_s: float) -> float | None:
+        """The published reading of sensor ``s`` under the injected faults (None = dropped)."""
+        for sensor, kind, t0, t1 in self.faults:
+            if sensor != s or not t0 <= t_s < t1:
+                continue
+            if kind == "nan":
+                return math.nan
+            if kind == "inf":
+                return math.inf
+            if kind == "range":
+                return OUT_OF_RANGE_DEGC
+            if kind == "dropout":
+                return None
+            return self.frozen_value.setdefault((s, t0), v)   # frozen: the reading at the fault start
+        return v
 
     # ---- the tick ------------------------------------------------------------------------------
     def _t_ns(self) -> int:
@@ -150,7 +362,9 @@ class PlantSim(ParamNode):
         self.publish(self.pub_clock, clk)
         var = self.variance
         for s, v in zip(topics.SENSOR_NAMES, (m.t_g, m.t_1, m.t_2, m.t_3, m.t_4, m.t_cw)):
-            self.publish(self.pub_sensor[s], topics.temperature(t_ns, v, var, s))
+            v = self._sensor_value(s, v, m.t_s) if self.faults else v
+            if v is not None:
+                self.publish(self.pub_sensor[s], topics.temperature(t_ns, v, var, s))
         self.publish(self.pub_sp, topics.temperature(t_ns, m.setpoint, 0.0, "setpoint"))
         self.publish(self.pub_truth, topics.temperature(t_ns, m.t_g_true, 0.0, "t_g_true"))
         self.publish(self.pub_act, topics.joint_state(t_ns, topics.ACTUATOR_JOINTS,
@@ -161,35 +375,61 @@ class PlantSim(ParamNode):
         self.current = m
         self.answer_valve = None
         self.answer_pfor = None
-        self.wait_since = time.monotonic()
+        self.answered = {"valve_command": False, "forward_power": False}
+        self.wait_since = self.tick_published = time.monotonic()
         self._publish_measurements(m)
         self._diagnostics()
         self._try_advance()
 
     def _missing(self) -> list[str]:
         out = []
-        if self.p("require_controller") and self.answer_valve is None:
+        if self.p("require_controller") and not self.answered["valve_command"]:
             out.append("valve_command")
-        if self.p("require_llrf") and self.answer_pfor is None:
+        if self.p("require_llrf") and not self.answered["forward_power"]:
             out.append("forward_power")
         return out
 
     def _on_valve(self, msg: JointState) -> None:
+        if self.controller and msg.header.frame_id != self.controller:
+            self.counts["foreign_valve_command"] += 1   # not the configured controller's: never applied
+            if msg.header.frame_id not in self.intruders:
+                self._check_intruders(claimed=msg.header.frame_id)
+            if self.counts["foreign_valve_command"] == 1:
+                self.get_logger().error(f"valve command from '{msg.header.frame_id}' ignored: only "
+                                        f"'{self.controller}' is applied")
+                self._event("foreign_valve_command", msg.header.frame_id)
+            return
         if self.current is None or topics.stamp_to_ns(msg.header.stamp) != self._t_ns():
             return  # an answer to another tick (late duplicate): tied by stamp, ignored
         v = topics.joint_value(msg, topics.VALVE_JOINT)
-        if v is None:
-            return
-        self.answer_valve = v
+        if v is None or self.answered["valve_command"]:
+            return   # malformed, or a repeated answer to this tick: the first one counts
+        self.answered["valve_command"] = True
+        if not math.isfinite(v):
+            self.counts["rejected_valve_command"] += 1   # held: the last valid command stays applied
+            self._event("rejected_valve_command", repr(v))
+        else:
+            if not 0.0 <= v <= 1.0:
+                self.counts["clamped_valve_command"] += 1
+                self._event("clamped_valve_command", repr(v))
+                v = min(max(v, 0.0), 1.0)
+            self.answer_valve = v
+        self._set_lost("valve_command", False, "answer received")
         self._try_advance()
 
     def _on_pfor(self, msg: JointState) -> None:
         if self.current is None or topics.stamp_to_ns(msg.header.stamp) != self._t_ns():
             return
         v = topics.joint_value(msg, topics.FORWARD_POWER_JOINT)
-        if v is None:
+        if v is None or self.answered["forward_power"]:
             return
-        self.answer_pfor = v
+        self.answered["forward_power"] = True
+        if math.isfinite(v) and v >= 0.0:
+            self.answer_pfor = v
+        else:
+            self.counts["rejected_forward_power"] += 1   # held: the last valid power stays applied
+            self._event("rejected_forward_power", repr(v))
+        self._set_lost("forward_power", False, "answer received")
         self._try_advance()
 
     def _try_advance(self) -> None:
@@ -211,9 +451,54 @@ class PlantSim(ParamNode):
 
     def _advance(self) -> None:
         sc = self.scenario
-        valve = self.answer_valve if self.answer_valve is not None else self.last_valve
+        t_s = self.runner.t_s
+        state = "ok"
+        if not self.p("require_controller"):
+            valve = self.last_valve
+        elif self.answer_valve is not None:
+            valve = self.answer_valve
+            self.last_valid_cmd_t_s = t_s + sc.control_period_s   # end of the interval it covers
+            self.recent_cmds.append((t_s, valve))
+            while self.recent_cmds and self.recent_cmds[0][0] <= t_s - self.p("hold_average_s") + 1e-6:
+                self.recent_cmds.popleft()
+            self.hold_value = None
+        elif t_s - self.last_valid_cmd_t_s < self.p("command_hold_s"):
+            if self.hold_value is None:
+                # the held command: the mean of the last valid ones (a single controller output
+                # carries its measurement noise; one noisy sample held for seconds can push the
+                # gun past the 38 mK saturation into the cold-side fold)
+                vals = [v for _t, v in self.recent_cmds] or [self.last_valve]
+                self.hold_value = vals[-1] if self.p("hold_average_s") == 0 else sum(vals) / len(vals)
+            valve, state = self.hold_value, "holding"
+            self.counts["held_ticks"] += 1
+        else:
+            sv = self.p("safe_valve")
+            valve, state = (self.trim_valve if sv < 0 else float(sv)), "safe"
+            self.counts["safe_valve_ticks"] += 1
+        if state != self.valve_state:
+            text = f"tick {self.runner.k}: valve {state}" + (f" at {valve:.5f}" if state != "ok" else "")
+            if state == "safe":   # (rclpy: one severity per logging call site)
+                self.get_logger().error(text)
+            else:
+                self.get_logger().warning(text)
+            self._event(f"valve_{state}", f"{valve:.6f}")
+            self.valve_state = state
+            self.next_diag_ns = 0
+        stuck = any(t0 <= t_s < t1 for t0, t1 in self.valve_faults)
+        if stuck:
+            if self.stuck_at is None:
+                self.stuck_at = self.last_valve
+                self._event("valve_stuck", f"{self.stuck_at:.6f}")
+            valve = self.stuck_at     # injected fault: the actuator does not follow
+        elif self.stuck_at is not None:
+            self.stuck_at = None
+            self._event("valve_free", "")
         if self.p("require_llrf"):
-            pfor = self.answer_pfor if self.answer_pfor is not None else self.last_pfor
+            if self.answer_pfor is not None:
+                pfor = self.answer_pfor
+            else:
+                pfor = self.last_pfor
+                self.counts["held_forward_power_ticks"] += 1
         else:
             pfor = sc.inputs_at(self.runner.t_s).forward_power_W
         self.last_valve, self.last_pfor = valve, pfor
@@ -241,20 +526,42 @@ class PlantSim(ParamNode):
         m = self.current
         wall = max(time.monotonic() - self.t_wall0, 1e-9)
         missed = sum(self.missed.values())
+        c = self.counts
         level = OK if missed == 0 and self.resent == 0 else WARN
+        problems = []
+        if self.valve_state == "holding":
+            problems.append("holding last valve command")
+        if self.lost["forward_power"]:
+            problems.append("LLRF lost: holding forward power")
+        if self.intruders:
+            problems.append("intruder on valve command")
+        if c["rejected_valve_command"] or c["clamped_valve_command"] or c["foreign_valve_command"] \
+                or c["rejected_forward_power"]:
+            level = WARN
+        if problems:
+            level = WARN
+        if self.valve_state == "safe" or self.lost["valve_command"]:
+            level = ERROR
+            problems.insert(0, "controller lost" + (": safe valve" if self.valve_state == "safe" else ""))
         dev_mK = (m.t_g_true - m.setpoint) * 1e3
         if abs(dev_mK) > 38.0:
             level = ERROR
-        self.publish_diagnostics(t_ns, level, "running" if level == OK else "degraded", {
+        msg = "; ".join(problems) if problems else ("running" if level == OK else "degraded")
+        self.publish_diagnostics(t_ns, level, msg, {
             "sim_time_s": f"{self.runner.t_s:.1f}", "duration_s": f"{self.scenario.duration_s:.1f}",
             "tick": self.runner.k, "real_time_factor": f"{self.runner.t_s / wall:.1f}",
             "t_g_true_minus_setpoint_mK": f"{dev_mK:.4f}", "valve_applied": f"{m.valve_applied:.6f}",
             "missed_valve_command": self.missed["valve_command"],
-            "missed_forward_power": self.missed["forward_power"], "resent_ticks": self.resent})
+            "missed_forward_power": self.missed["forward_power"], "resent_ticks": self.resent,
+            "controller_node": self.controller, "valve_state": self.valve_state,
+            "controller_lost": self.lost["valve_command"], "llrf_lost": self.lost["forward_power"],
+            "intruders": ",".join(sorted(self.intruders)), **c})
 
     def shutdown_hook(self) -> None:
         self.write_stats(self.p("stats_file"), {"ticks": self.runner.k, "missed": self.missed, "missed_ticks": self.missed_ticks,
-                                                "resent": self.resent})
+                                                "resent": self.resent, "faults": self.counts,
+                                                "intruders": sorted(self.intruders), "events": self.events,
+                                                "controller_node": self.controller})
 
 
 def main(args=None) -> int:

@@ -55,3 +55,12 @@ def test_control_results_command_writes_table(tmp_path):
     text = md.read_text()
     assert text.count("| noise |") == 2
     assert (tmp_path / "img" / "results_noise.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("section,key", [("weights", "q_per_mk2"), ("horizons", "predicton"),
+                                         ("estimator", "sensor_noise"), ("variants", "offset_fre")])
+def test_mpc_config_rejects_unknown_section_key(section, key):
+    doc = yaml.safe_load(config_path("mpc.yaml").read_text(encoding="utf-8"))
+    doc[section][key] = 1.0
+    with pytest.raises(ConfigError, match=rf"mpc\.{section}: unknown key\(s\) \['{key}'\]"):
+        mpc_config_from_mapping(doc)

@@ -32,3 +32,24 @@ def test_too_short_bag_names_the_limit(tmp_path):
     write_bag(a.slice(0, 300), path)
     with pytest.raises(BagError, match="only 299 s of data"):
         load_bag(path)
+
+
+def test_bag_bytes_are_reproducible(tmp_path):
+    """Zero-filled CDR padding: the same data give the same file, byte for byte."""
+    a, cmd = generate(GenerationSpec("b", 1300.0, seed=5))
+    p1, p2 = tmp_path / "1.mcap", tmp_path / "2.mcap"
+    write_bag(a, p1, valve_command=cmd)
+    write_bag(a, p2, valve_command=cmd)
+    assert p1.read_bytes() == p2.read_bytes()
+
+
+def test_actuator_readback_convention(tmp_path):
+    """/rfgun/actuators stamped t_k = positions applied over [t_k-1, t_k); row 0 = initial positions."""
+    from rfgun_ros import topics as T
+    from rfgun_ros.bag import read_messages
+    a, cmd = generate(GenerationSpec("c", 1300.0, seed=5))
+    path = tmp_path / "c.mcap"
+    write_bag(a, path, valve_command=cmd)
+    rb = [T.joint_value(m, T.VALVE_JOINT) for _, _, _, m in read_messages(str(path), topics=[T.ACTUATORS])]
+    assert rb[0] == a["valve"][0]
+    assert np.array_equal(np.array(rb[1:]), a["valve"][:-1])

@@ -148,7 +148,8 @@ def test_graph_has_exactly_the_documented_topics(tmp_path, ros_env):
     rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
     node = rclpy.create_node("graph_probe", context=ctx)
     try:
-        expected = {t.name: t for t in topics.TOPICS if t.name != topics.MPC_PREDICTION}
+        expected = {t.name: t for t in topics.TOPICS
+                    if t.name not in (topics.MPC_PREDICTION, topics.SHADOW_VALVE_COMMAND)}
         everyone = {"mcap_recorder", "llrf_emulator", "pid_controller", "plant_sim"}
 
         def problems() -> list[str]:

@@ -1,0 +1,583 @@
+"""Faults injected into the running node graph (real processes, real DDS on loopback, own domain).
+
+Each test starts plant_sim, llrf_emulator and mcap_recorder as processes (rfgun_ros.launcher),
+injects one family of faults and checks, from the bag and the plant's stats file:
+
+* the behaviour, against an independent answer: the true plant re-simulated in-process
+  (rfgun_ros.loop.PlantRunner, same scenario and seed) with the valve and forward power the
+  fault rules say must have been applied reproduces the recorded true T_g *exactly*;
+* the counts (exact: every injected fault is counted once);
+* the diagnostic on /diagnostics (level and message of rfgun/plant_sim).
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rfgun_ros import topics
+from rfgun_ros.bag import bag_info, read_messages
+from rfgun_ros.launcher import Launcher, write_params
+from rfgun_ros.loop import PlantRunner
+from rfgun_ros.scenario import load_scenario
+
+pytestmark = pytest.mark.integration
+
+WALL_LIMIT_S = 90.0
+
+
+def _scenario(tmp_path: Path, duration_s: int, name: str, noise=0.001) -> Path:
+    doc = {"format": "rfgun_ros/scenario/1", "name": name, "duration_s": duration_s, "control_period_s": 1.0,
+           "seed": 11, "llrf_model": "amplitude_loop", "sensor_noise_std_K": noise,
+           "cold_water_degC": [{"type": "constant", "value": 40.0}]}
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    return p
+
+
+class Probe:
+    """The test's own rclpy node in the graph's domain: fake controller / intruder / watcher."""
+
+    def __init__(self, ros_env, name="fault_probe"):
+        import rclpy
+        from sensor_msgs.msg import JointState
+        self.rclpy = rclpy
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+        self.node = rclpy.create_node(name, context=self.ctx)
+        self.JointState = JointState
+        self.ticks: list[tuple[int, float]] = []   # (stamp ns, applied valve) seen on /rfgun/actuators
+        self.node.create_subscription(JointState, topics.ACTUATORS, self._on_act, topics.topic_qos(topics.ACTUATORS))
+        self.on_tick = None
+        from rclpy.executors import SingleThreadedExecutor
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def _on_act(self, msg) -> None:
+        t_ns = topics.stamp_to_ns(msg.header.stamp)
+        if self.ticks and self.ticks[-1][0] == t_ns:
+            return   # re-sent tick
+        self.ticks.append((t_ns, topics.joint_value(msg, topics.VALVE_JOINT)))
+        if self.on_tick:
+            self.on_tick(t_ns)
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            self.ex.spin_once(timeout_sec=min(0.02, max(0.0, end - time.monotonic())))
+            if time.monotonic() >= end:
+                return
+
+    def subscribers(self, topic: str) -> set[str]:
+        return {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
+
+    def wait_for(self, cond, timeout_s: float, what: str) -> None:
+        end = time.monotonic() + timeout_s
+        while not cond():
+            assert time.monotonic() < end, f"timed out waiting for {what}"
+            self.spin(0.05)
+
+    def start_plant(self) -> None:
+        from std_srvs.srv import Trigger
+        cli = self.node.create_client(Trigger, "/plant_sim/start")
+        assert cli.wait_for_service(timeout_sec=20.0)
+        fut = cli.call_async(Trigger.Request())
+        self.wait_for(fut.done, 10.0, "/plant_sim/start")
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.ctx)
+
+
+CONTROLLER_FAULT_PARAMS = {"frozen_ticks": 10, "sensor_wait_s": 0.1, "sensor_warn_s": 3.0, "sensor_error_s": 20.0,
+                           "diagnostics_period_s": 1000.0}
+
+
+def _graph(tmp_path, ros_env, scn: Path, plant_extra: dict, controller: str | None,
+           controller_extra: dict | None = None):
+    bag = tmp_path / "run.mcap"
+    params = {
+        "mcap_recorder": {"output": str(bag), "use_sim_time": True},
+        "llrf_emulator": {"scenario": str(scn), "use_sim_time": True, "stats_file": str(tmp_path / "llrf.json")},
+        # linger 3 s: the recorder gets the last ticks before the plant's writers go away (after a
+        # SIGKILL in the graph the recorder can lag a few dozen ticks behind)
+        "plant_sim": {"scenario": str(scn), "autostart": False, "stats_file": str(tmp_path / "plant.json"),
+                      "linger_s": 3.0, **plant_extra},
+    }
+    if controller:
+        params[controller] = {"use_sim_time": True, "stats_file": str(tmp_path / "controller.json"),
+                              **CONTROLLER_FAULT_PARAMS, **(controller_extra or {})}
+    pf = tmp_path / "params.yaml"
+    write_params(pf, params)
+    la = Launcher(tmp_path, ros_env, pf)
+    la.start("mcap_recorder", "rfgun_ros.nodes.mcap_recorder")
+    la.start("llrf_emulator", "rfgun_ros.nodes.llrf_emulator")
+    if controller:
+        la.start(controller, f"rfgun_ros.nodes.{controller}")
+    la.start("plant_sim", "rfgun_ros.nodes.plant_sim")
+    return la, bag
+
+
+def _wait_recorder_ready(probe: Probe, controller: str | None) -> None:
+    """Tick 0 only when the recorder (and the controller) subscribe to everything they need."""
+    skip = {topics.MPC_PREDICTION, getattr(topics, "SHADOW_VALVE_COMMAND", None)}
+    need = {t.name for t in topics.TOPICS if t.name not in skip}
+
+    def ok():
+        if any("mcap_recorder" not in probe.subscribers(t) for t in need):
+            return False
+        if controller and controller not in probe.subscribers(topics.ACTUATORS):
+            return False
+        return "llrf_emulator" in probe.subscribers(topics.TRUTH_T_G) and \
+            "plant_sim" in probe.subscribers(topics.FORWARD_POWER)
+    probe.wait_for(ok, 30.0, "graph discovery")
+
+
+def _finish(la: Launcher, probe: Probe, timeout_s=WALL_LIMIT_S) -> None:
+    plant = next(p for p in la.procs if p.name == "plant_sim")
+    end = time.monotonic() + timeout_s
+    while plant.proc.poll() is None:
+        assert time.monotonic() < end, "plant did not finish in time:\n" + la.tail(plant)
+        probe.spin(0.05)
+    assert plant.proc.returncode == 0, la.tail(plant)
+    la.stop([p.name for p in la.procs if p.name != "mcap_recorder"])
+    la.stop(["mcap_recorder"])
+
+
+def _by_stamp(bag: Path, topic: str, field: str | None = None) -> dict[int, float]:
+    """{stamp ns: value} of a topic in the bag (first message per stamp: re-sends are repeats)."""
+    out: dict[int, float] = {}
+    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topic]):
+        k = topics.stamp_to_ns(msg.header.stamp)
+        if k in out:
+            continue
+        if hasattr(msg, "temperature"):
+            out[k] = msg.temperature
+        else:
+            out[k] = topics.joint_value(msg, field)
+    return out
+
+
+def _plant_diags(bag: Path) -> list[tuple[int, int, str, dict]]:
+    out = []
+    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
+        for st in msg.status:
+            if st.name == "rfgun/plant_sim":
+                out.append((topics.stamp_to_ns(msg.header.stamp), st.level[0] if isinstance(st.level, bytes)
+                            else int(st.level), st.message, {kv.key: kv.value for kv in st.values}))
+    return out
+
+
+def _replay_truth(scn: Path, valve_applied: list[float], p_for: list[float]) -> np.ndarray:
+    """Independent answer: the true plant driven by the given applied valve / power per tick."""
+    sc = load_scenario(scn)
+    r = PlantRunner(sc)
+    out = []
+    for v, p in zip(valve_applied, p_for):
+        out.append(r.measure().t_g_true)
+        r.advance(v, p)
+    return np.array(out)
+
+
+def _series(bag: Path, n: int, period_ns: int = 1_000_000_000):
+    truth = _by_stamp(bag, topics.TRUTH_T_G)
+    act = _by_stamp(bag, topics.ACTUATORS, topics.VALVE_JOINT)
+    assert len(truth) == n and len(act) == n, (len(truth), len(act), n)
+    stamps = [k * period_ns for k in range(n)]
+    # the valve applied over [t_k, t_k+1) is the actuator readback published at t_k+1
+    applied = [act[s] for s in stamps[1:]]
+    return stamps, np.array([truth[s] for s in stamps]), np.array([act[s] for s in stamps]), applied
+
+
+# ------------------------------------------------------------------------------------------------
+def test_bad_commands_and_intruder(tmp_path, ros_env):
+    """Commands out of range are clamped, non-finite ones rejected (the last valid one held), each
+    counted once; commands of a second publisher (an intruder) are never applied, counted, and the
+    intruder is named on /diagnostics (WARN)."""
+    n = 80
+    scn = _scenario(tmp_path, n, "cmds")
+    la, bag = _graph(tmp_path, ros_env, scn, {"controller_node": "fake_controller", "answer_timeout_s": 2.0,
+                                                  "hold_average_s": 0.0},   # hold = the last valid command
+                     None)
+    ctrl = Probe(ros_env, "fake_controller")
+    intruder = Probe(ros_env, "intruder")
+    trim = PlantRunner(load_scenario(scn)).valve_applied
+    # the command script: small valid moves around trim, with bad values at fixed ticks
+    bad = {10: math.nan, 11: math.inf, 20: 1.7, 30: -0.3, 40: -math.inf, 41: 1.0 + 1e-9}
+    script = {k: bad.get(k, trim + 1e-3 * math.sin(0.3 * k)) for k in range(n)}
+    pub_c = ctrl.node.create_publisher(ctrl.JointState, topics.VALVE_COMMAND, topics.topic_qos(topics.VALVE_COMMAND))
+    pub_i = intruder.node.create_publisher(intruder.JointState, topics.VALVE_COMMAND,
+                                           topics.topic_qos(topics.VALVE_COMMAND))
+    sent_intruder = []
+
+    def answer(t_ns):
+        k = t_ns // 1_000_000_000
+        if k % 3 == 0:
+            # the intruder answers every third tick, first, with a collapsing command (valve shut)
+            pub_i.publish(topics.joint_state(t_ns, [topics.VALVE_JOINT], [0.0], frame_id="intruder"))
+            sent_intruder.append(k)
+        pub_c.publish(topics.joint_state(t_ns, [topics.VALVE_JOINT], [script[k]], frame_id="fake_controller"))
+    ctrl.on_tick = answer
+    try:
+        # both publishers must be matched by plant and recorder before tick 0
+        _wait_recorder_ready(ctrl, None)
+        ctrl.wait_for(lambda: pub_c.get_subscription_count() >= 2 and pub_i.get_subscription_count() >= 2,
+                      20.0, "command publishers matched")
+        ctrl.start_plant()
+        plant = next(p for p in la.procs if p.name == "plant_sim")
+        end = time.monotonic() + WALL_LIMIT_S
+        while plant.proc.poll() is None:
+            assert time.monotonic() < end, la.tail(plant)
+            ctrl.spin(0.02)
+            intruder.spin(0.0)
+        assert plant.proc.returncode == 0, la.tail(plant)
+        la.stop(["llrf_emulator", "plant_sim"])
+        la.stop(["mcap_recorder"])
+    finally:
+        ctrl.close()
+        intruder.close()
+        la.stop()
+    st = json.loads((tmp_path / "plant.json").read_text())
+    stamps, truth, act, applied = _series(bag, n)
+
+    # expected applied valve by the fault rules: clamp to [0, 1], hold on non-finite; intruder never
+    expect, last = [], trim
+    for k in range(n - 1):
+        c = script[k]
+        if math.isfinite(c):
+            last = min(max(c, 0.0), 1.0)
+        expect.append(last)
+    np.testing.assert_array_equal(applied, expect)
+    # the plant re-simulated with those valves gives the recorded truth exactly
+    pfor = _by_stamp(bag, topics.FORWARD_POWER, topics.FORWARD_POWER_JOINT)
+    ref = _replay_truth(scn, expect + [expect[-1]], [pfor[s] for s in stamps])
+    np.testing.assert_array_equal(truth, ref)
+
+    f = st["faults"]
+    assert f["rejected_valve_command"] == sum(1 for v in bad.values() if not math.isfinite(v)) == 3
+    assert f["clamped_valve_command"] == sum(1 for v in bad.values() if math.isfinite(v) and not 0 <= v <= 1) == 3
+    assert f["foreign_valve_command"] == len(sent_intruder) > 0
+    assert st["intruders"] == ["intruder"]
+    diags = _plant_diags(bag)
+    assert any(d[3].get("intruders") == "intruder" and d[1] >= 1 and "intruder" in d[2] for d in diags), diags[-1]
+    assert int(diags[-1][3]["rejected_valve_command"]) == 3
+
+
+def test_controller_killed_then_restarted(tmp_path, ros_env):
+    """SIGKILL of the controller: the plant declares it lost (here after lost_timeout_s = 4 s wall:
+    a killed DDS participant stays in the graph for its lease time), holds the last command for
+    command_hold_s = 15 s of plant time, then applies safe_valve (ERROR on /diagnostics). The
+    restarted controller resumes bumplessly: its first command equals the applied (safe) valve
+    (bound 1e-9; the PID resets from the applied valve), and lockstep waits for it again."""
+    n = 300
+    scn = _scenario(tmp_path, n, "kill")
+    trim = PlantRunner(load_scenario(scn)).valve_applied
+    # a safe valve slightly below trim: on the hot side the gun is self-regulating (klystron
+    # saturation), on the cold side it runs away beyond a few mK (docs/faults.md)
+    safe = round(trim - 0.0005, 6)
+    hold_s = 5.0
+    la, bag = _graph(tmp_path, ros_env, scn, {
+        "controller_node": "pid_controller", "answer_timeout_s": 0.5, "lost_timeout_s": 4.0,
+        "lost_tick_period_s": 0.2, "command_hold_s": hold_s, "hold_average_s": 10.0, "safe_valve": safe}, "pid_controller",
+        # a calm PI: the shipped PID (K_p 1.5/K, T_d 4 s) moves the valve by ~0.01 per tick on 1 mK
+        # noise, and the open-loop gun collapses on the cold side from about -5 mK (docs/faults.md),
+        # so the outcome of an outage would depend on the noise sample at the kill
+        {"kp_per_K": 0.5, "ti_s": 20.0, "td_s": 0.0})
+    probe = Probe(ros_env)
+    killed_at = []
+    try:
+        _wait_recorder_ready(probe, "pid_controller")
+        probe.start_plant()
+        probe.wait_for(lambda: len(probe.ticks) >= 60, 60.0, "60 ticks")
+        ctrl = next(p for p in la.procs if p.name == "pid_controller")
+        killed_at.append(len(probe.ticks))
+        ctrl.stopped = True
+        ctrl.proc.send_signal(signal.SIGKILL)
+        ctrl.proc.wait(timeout=10)
+        # restart once the plant has moved to the safe valve
+        probe.wait_for(lambda: probe.ticks[-1][1] == safe, 30.0, "safe valve applied")
+        la.procs.remove(ctrl)
+        la.start("pid_controller", "rfgun_ros.nodes.pid_controller")
+        _finish(la, probe)
+    finally:
+        probe.close()
+        la.stop()
+    st = json.loads((tmp_path / "plant.json").read_text())
+    assert st["ticks"] == n
+    stamps, truth, act, applied = _series(bag, n)
+    ev = [(k, e) for k, e, _d in st["events"] if e.startswith("valve")]
+    kinds = [e for _k, e in ev]
+    assert kinds == ["valve_command_lost", "valve_holding", "valve_safe", "valve_command_back", "valve_ok"], ev
+    k_lost, k_hold, k_safe, k_back, k_ok = (k for k, _e in ev)
+    assert k_hold >= killed_at[0] - 2
+    # hold: exactly command_hold_s of plant time at the last valid command, then the safe valve
+    assert k_safe - k_hold == int(hold_s)
+    held = applied[k_hold:k_safe]
+    # the held command: the mean of the valid commands applied over the last hold_average_s
+    window = applied[k_hold - 10:k_hold]
+    assert len(set(held)) == 1 and held[0] == pytest.approx(float(np.mean(window)), abs=1e-15)
+    assert all(v == safe for v in applied[k_safe:k_ok])
+    assert st["faults"]["safe_valve_ticks"] == k_ok - k_safe
+    # bumpless: the restarted controller starts from the applied (safe) valve at its first tick
+    # (its log says which: the recorder may miss a new publisher's first messages before DDS
+    # matched it); the PI's first output is that valve exactly, and the first command the plant
+    # applies is the closed form u = safe + K_p (e_1 - e_0 + T_s/T_i e_0) when it answered one
+    # tick late (lockstep was still paced then), or the safe valve itself
+    m = re.search(r"first tick t = ([0-9.]+) s: starting from valve ([0-9.]+)",
+                  (tmp_path / "pid_controller.log").read_text())
+    k_first, v_first = int(float(m.group(1))), float(m.group(2))
+    assert k_safe < k_first <= k_ok and act[k_first] == safe and abs(v_first - safe) < 1e-5
+    cmds = _by_stamp(bag, topics.VALVE_COMMAND, topics.VALVE_JOINT)
+    if k_first * 1_000_000_000 in cmds:
+        assert abs(cmds[k_first * 1_000_000_000] - safe) <= 1e-12
+    tg = _by_stamp(bag, topics.SENSOR_TOPICS["t_g"])
+    sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
+    e0, e1 = tg[k_first * 1_000_000_000] - sp, tg[k_ok * 1_000_000_000] - sp
+    expect_first = safe if k_ok == k_first else safe + 0.5 * (e1 - e0 + 1.0 / 20.0 * e0)
+    assert k_ok - k_first <= 1
+    assert applied[k_ok] == pytest.approx(expect_first, abs=1e-12)
+    # afterwards it controls again: valve moves, T_g returns near the set point
+    assert len(set(applied[k_ok:])) > 10
+    dev = np.abs(truth - load_scenario(scn).inputs_at(0.0).setpoint_degC)
+    assert np.max(dev[-60:]) < 5e-3, f"not settled after the restart: {np.max(dev[-60:]) * 1e3:.2f} mK"
+    # the gun stayed safe through the outage: far inside the 38 mK klystron-saturation band
+    assert np.max(dev) < 10e-3, f"max |T_g - SP| = {np.max(dev) * 1e3:.2f} mK"
+    # every applied valve is reproduced by the true plant: the recorded truth, exactly
+    pfor = _by_stamp(bag, topics.FORWARD_POWER, topics.FORWARD_POWER_JOINT)
+    ref = _replay_truth(scn, list(applied) + [applied[-1]], [pfor[s] for s in stamps])
+    np.testing.assert_array_equal(truth, ref)
+    # diagnostics: ERROR while the controller is lost / the safe valve is applied, OK at the end
+    diags = _plant_diags(bag)
+    lost = [d for d in diags if k_lost * 1e9 < d[0] <= k_back * 1e9]
+    assert lost and all(d[1] == 2 for d in lost), lost
+    assert any("safe valve" in d[2] for d in lost)
+
+
+def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
+    """SIGKILL of the LLRF emulator: the plant declares it lost, applies the last forward power it
+    received for every remaining tick (the re-simulated true plant with that power reproduces the
+    recorded T_g exactly), counts the held ticks and flags 'LLRF lost' (WARN) on /diagnostics."""
+    n = 150
+    scn = _scenario(tmp_path, n, "llrf")
+    la, bag = _graph(tmp_path, ros_env, scn, {
+        "controller_node": "pid_controller", "answer_timeout_s": 0.5, "lost_timeout_s": 4.0,
+        "lost_tick_period_s": 0.05}, "pid_controller")
+    probe = Probe(ros_env)
+    try:
+        _wait_recorder_ready(probe, "pid_controller")
+        probe.start_plant()
+        probe.wait_for(lambda: len(probe.ticks) >= 40, 60.0, "40 ticks")
+        llrf = next(p for p in la.procs if p.name == "llrf_emulator")
+        llrf.stopped = True
+        llrf.proc.send_signal(signal.SIGKILL)
+        llrf.proc.wait(timeout=10)
+        _finish(la, probe)
+    finally:
+        probe.close()
+        la.stop()
+    st = json.loads((tmp_path / "plant.json").read_text())
+    assert st["ticks"] == n
+    ev = [(k, e) for k, e, _d in st["events"]]
+    assert [e for _k, e in ev] == ["forward_power_lost"], ev
+    k_lost = ev[0][0]
+    stamps, truth, act, applied = _series(bag, n)
+    pfor = _by_stamp(bag, topics.FORWARD_POWER, topics.FORWARD_POWER_JOINT)
+    assert max(pfor) == (k_lost - 1) * 1_000_000_000, "the LLRF answered after it was declared lost"
+    held = [pfor[s] if s < k_lost * 1_000_000_000 else pfor[(k_lost - 1) * 1_000_000_000] for s in stamps]
+    ref = _replay_truth(scn, list(applied) + [applied[-1]], held)
+    np.testing.assert_array_equal(truth, ref)
+    assert st["faults"]["held_forward_power_ticks"] == n - k_lost
+    assert st["faults"]["lost_events"] == 1
+    diags = [d for d in _plant_diags(bag) if d[0] > k_lost * 1e9]
+    assert diags and all(d[1] >= 1 and "LLRF lost" in d[2] and d[3]["llrf_lost"] == "True" for d in diags), diags
+
+
+def test_sensor_faults_on_t_g(tmp_path, ros_env):
+    """NaN, inf, out-of-range, frozen and missing T_g readings injected by the plant into the
+    published sensor (not into the plant): each bad reading is rejected and counted exactly once
+    by kind; while T_g is lost the controller holds (the mean of its last 10 s of commands) and is
+    not stepped; the sensors diagnostic goes WARN after sensor_warn_s and ERROR after
+    sensor_error_s of a continuous fault and back to OK; the gun stays within 10 mK."""
+    n = 160
+    scn = _scenario(tmp_path, n, "sensors")
+    faults = "t_g:nan:30:35; t_g:inf:40:41; t_g:range:50:52; t_g:frozen:60:100; t_g:dropout:120:124"
+    la, bag = _graph(tmp_path, ros_env, scn, {"controller_node": "pid_controller", "sensor_faults": faults},
+                     "pid_controller")
+    doc = yaml.safe_load((tmp_path / "params.yaml").read_text())
+    probe = Probe(ros_env)
+    try:
+        _wait_recorder_ready(probe, "pid_controller")
+        probe.start_plant()
+        _finish(la, probe)
+    finally:
+        probe.close()
+        la.stop()
+    assert doc["pid_controller"]["ros__parameters"]["use_sim_time"] is True
+    stats = json.loads((tmp_path / "controller.json").read_text())
+    frozen_ticks, warn_s, error_s = 10, 3.0, 20.0
+    bad_ticks = {"nonfinite": list(range(30, 35)) + [40], "range": [50, 51],
+                 "frozen": list(range(60 + frozen_ticks - 1, 100)), "missing": list(range(120, 124))}
+    assert stats["sensor_faults"] == {f"t_g_{k}": len(v) for k, v in bad_ticks.items()}
+    lost = sorted(k for v in bad_ticks.values() for k in v)
+    assert stats["held_ticks"] == len(lost)
+    # the published readings: what the plant injected (dropout: no message at all)
+    tg = _by_stamp(bag, topics.SENSOR_TOPICS["t_g"])
+    assert [k for k in range(n) if k * 1_000_000_000 not in tg] == bad_ticks["missing"]
+    assert len({tg[k * 1_000_000_000] for k in range(60, 100)}) == 1
+    # hold: in each episode the command is constant, the mean of the 10 commands before it
+    cmds = _by_stamp(bag, topics.VALVE_COMMAND, topics.VALVE_JOINT)
+    c = [cmds[k * 1_000_000_000] for k in range(n)]
+    episodes, start = [], None
+    for k in range(n + 1):
+        if k in lost and start is None:
+            start = k
+        elif k not in lost and start is not None:
+            episodes.append((start, k))
+            start = None
+    assert len(episodes) == 5
+    for a, b in episodes:
+        assert len(set(c[a:b])) == 1, (a, b, c[a:b])
+        # (the controller's own outputs of the last 10 s: earlier held ticks are not among them)
+        assert c[a] == pytest.approx(float(np.mean([c[k] for k in range(a - 10, a) if k not in lost])), abs=1e-12)
+        # bumpless: the first command after the episode starts from the held (applied) valve; the
+        # PID's first output equals its reset valve exactly
+        assert c[b] == pytest.approx(c[a], abs=1e-12)
+    # diagnostics of the controller's sensors: WARN, then ERROR in the frozen episode, OK at the end
+    levels = {}
+    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
+        for st in msg.status:
+            if st.name == "rfgun/pid_controller/sensors":
+                lv = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+                levels[topics.stamp_to_ns(msg.header.stamp) // 1_000_000_000] = lv
+    k0 = 60 + frozen_ticks - 1
+    assert levels.get(k0 + int(warn_s)) == 1 and levels.get(k0 + int(error_s)) == 2, levels
+    assert all(lv == 2 for k, lv in levels.items() if k0 + error_s <= k < 100)
+    assert levels[max(levels)] == 0 and levels.get(100) == 0
+    truth = np.array(list(_by_stamp(bag, topics.TRUTH_T_G).values()))
+    dev = np.abs(truth - load_scenario(scn).inputs_at(0.0).setpoint_degC)
+    assert np.max(dev) < 10e-3, f"max |T_g - SP| = {np.max(dev) * 1e3:.2f} mK"
+
+
+def _soak_schedule(rng: np.random.Generator, duration_s: int) -> tuple[str, list[tuple[int, int, str]], int]:
+    """A seeded random fault schedule: T_g sensor faults of 2..15 s every ~4 min, and the tick at
+    which the controller is killed (then restarted). Returns (sensor_faults spec, loss windows, kill)."""
+    items, windows, t = [], [], 60
+    while True:
+        t += int(rng.integers(120, 360))
+        d = int(rng.integers(2, 16))
+        if t + d >= duration_s - 60:
+            break
+        kind = str(rng.choice(["nan", "inf", "range", "dropout", "frozen"]))
+        if kind == "frozen":
+            d += CONTROLLER_FAULT_PARAMS["frozen_ticks"]
+        items.append(f"t_g:{kind}:{t}:{t + d}")
+        windows.append((t, t + d, kind))
+    return ";".join(items), windows, int(rng.integers(duration_s // 3, duration_s // 2))
+
+
+@pytest.mark.slow
+def test_soak_random_faults(tmp_path, ros_env):
+    """Soak: lockstep with a seeded random schedule of T_g sensor faults and one controller kill +
+    restart. RFGUN_SOAK_S sets the plant time (default 900 s in the suite; 86400 for the 24 h soak of
+    issue #7). Checks: every tick ran; the true T_g stays within 10 mK of the set point except during
+    an injected sensor loss (and 60 s after it); the bag holds exactly the messages plant_sim and
+    llrf_emulator say they published on each of their topics; every injected reading was counted."""
+    import os
+    duration = int(os.environ.get("RFGUN_SOAK_S", "900"))
+    rng = np.random.default_rng(20261213)
+    spec, windows, kill_tick = _soak_schedule(rng, duration)
+    scn = _scenario(tmp_path, duration, "soak")
+    la, bag = _graph(tmp_path, ros_env, scn, {
+        "controller_node": "pid_controller", "answer_timeout_s": 1.0, "lost_timeout_s": 4.0,
+        "lost_tick_period_s": 0.2, "command_hold_s": 5.0, "sensor_faults": spec,
+        "safe_valve": round(PlantRunner(load_scenario(scn)).valve_applied - 0.0005, 6),
+        "diagnostics_period_s": 60.0}, "pid_controller", {"kp_per_K": 0.5, "ti_s": 20.0, "td_s": 0.0})
+    probe = Probe(ros_env)
+    try:
+        _wait_recorder_ready(probe, "pid_controller")
+        probe.start_plant()
+        probe.wait_for(lambda: len(probe.ticks) >= kill_tick, max(600.0, duration / 20.0), f"{kill_tick} ticks")
+        ctrl = next(p for p in la.procs if p.name == "pid_controller")
+        ctrl.stopped = True
+        ctrl.proc.send_signal(signal.SIGKILL)
+        ctrl.proc.wait(timeout=10)
+        la.procs.remove(ctrl)
+        probe.spin(1.0)
+        la.start("pid_controller", "rfgun_ros.nodes.pid_controller")
+        _finish(la, probe, timeout_s=max(600.0, duration / 20.0))
+    finally:
+        probe.close()
+        la.stop()
+    st = json.loads((tmp_path / "plant.json").read_text())
+    assert st["ticks"] == duration
+    info = bag_info(str(bag))
+    recorded = {t: v["count"] for t, v in info["topics"].items()}
+    llrf = json.loads((tmp_path / "llrf.json").read_text())
+    for t, n in [*st["published"].items(), *llrf["published"].items()]:
+        if t != topics.DIAGNOSTICS:   # (several nodes publish diagnostics)
+            assert recorded.get(t) == n, f"{t}: recorded {recorded.get(t)} != published {n}"
+    truth = _by_stamp(bag, topics.TRUTH_T_G)
+    sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
+    # the controller outage: from the kill to the first answer of the restarted controller
+    # (lost/hold events if the plant declared it lost; else it waited and re-sent the tick)
+    k_out = [k for k, e, _d in st["events"] if e.startswith("valve")] or [kill_tick]
+    excluded = set()
+    for a, b, _kind in windows + [(kill_tick - 5, max(k_out) + 1, "kill")]:
+        excluded |= set(range(a, b + 60))
+    dev = np.array([abs(truth[k * 1_000_000_000] - sp) for k in range(duration) if k not in excluded])
+    assert np.max(dev) < 10e-3, f"max |T_g - SP| outside the fault windows = {np.max(dev) * 1e3:.2f} mK"
+    # the restarted controller counted every bad reading injected after its start, exactly
+    stats = json.loads((tmp_path / "controller.json").read_text())
+    kinds = {"nan": "nonfinite", "inf": "nonfinite", "range": "range", "dropout": "missing", "frozen": "frozen"}
+    want: dict[str, int] = {}
+    for a, b, kind in windows:
+        if a > max(k_out):
+            n_bad = (b - a) - (CONTROLLER_FAULT_PARAMS["frozen_ticks"] - 1 if kind == "frozen" else 0)
+            want[f"t_g_{kinds[kind]}"] = want.get(f"t_g_{kinds[kind]}", 0) + n_bad
+    assert stats["sensor_faults"] == want
+
+
+def test_stuck_valve_is_reported(tmp_path, ros_env):
+    """The plant's valve is stuck (injected: it keeps its position) for 30 s: the controller sees
+    its commands and the readback diverge, counts every such tick (the count equals the one
+    computed from the bag: |readback(t_k) - command(t_k-1)| > 1e-5) and reports 'valve not
+    following' (WARN on rfgun/pid_controller/valve) after 5 consecutive ticks, OK again after."""
+    n = 120
+    scn = _scenario(tmp_path, n, "stuck")
+    la, bag = _graph(tmp_path, ros_env, scn, {"controller_node": "pid_controller", "valve_faults": "stuck:40:70"},
+                     "pid_controller", {"kp_per_K": 0.5, "ti_s": 20.0, "td_s": 0.0})
+    probe = Probe(ros_env)
+    try:
+        _wait_recorder_ready(probe, "pid_controller")
+        probe.start_plant()
+        _finish(la, probe)
+    finally:
+        probe.close()
+        la.stop()
+    st = json.loads((tmp_path / "plant.json").read_text())
+    assert [(k, e) for k, e, _d in st["events"]] == [(40, "valve_stuck"), (70, "valve_free")]
+    stamps, truth, act, applied = _series(bag, n)
+    assert len(set(act[41:71])) == 1 and act[41] == act[40]
+    cmds = _by_stamp(bag, topics.VALVE_COMMAND, topics.VALVE_JOINT)
+    c = [cmds[s] for s in stamps]
+    bad = [k for k in range(1, n) if abs(act[k] - c[k - 1]) > 1e-5]
+    assert bad and set(bad) <= set(range(41, 71)) and len(bad) >= 20, bad
+    stats = json.loads((tmp_path / "controller.json").read_text())
+    assert stats["valve_mismatch_ticks"] == len(bad)
+    levels = {}
+    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
+        for s in msg.status:
+            if s.name == "rfgun/pid_controller/valve":
+                lv = s.level[0] if isinstance(s.level, bytes) else int(s.level)
+                levels[topics.stamp_to_ns(msg.header.stamp) // 1_000_000_000] = (lv, s.message)
+    warn = [k for k, (lv, _m) in levels.items() if lv == 1]
+    assert warn and 45 <= min(warn) <= 70, levels
+    assert levels[max(levels)][0] == 0 and max(levels) >= 71, levels

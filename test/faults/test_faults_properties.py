@@ -1,0 +1,196 @@
+"""Property-based robustness (hypothesis): arbitrary input never crashes a config loader or a
+node callback, and never corrupts the state the fault handling relies on.
+
+* Config loaders (scenario, plant parameters, MPC and PID tuning, the plant's ``sensor_faults``):
+  any YAML-like document either loads or raises ConfigError -- no other exception.
+* Node callbacks, called in-process on real node objects (rclpy, no peer needed): plant_sim's
+  valve / forward-power callbacks and the PID controller's temperature / actuator callbacks with
+  arbitrary stamps, names and values (NaN, inf, huge, empty, duplicate names). Invariants: no
+  exception; the plant never holds a non-finite or out-of-range valve answer or a non-finite /
+  negative power; every command the controller publishes is finite and in [0, 1].
+"""
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rfgun_ros.control.config import mpc_config_from_mapping, pid_gains_from_mapping
+from rfgun_ros.errors import ConfigError
+from rfgun_ros.model.parameters import params_from_mapping
+from rfgun_ros.scenario import scenario_from_mapping
+
+FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12),
+                    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12))
+KEYS = ["format", "name", "duration_s", "control_period_s", "seed", "llrf_model", "sensor_noise_std_K",
+        "cold_water_degC", "type", "value", "time_s", "amplitude", "gains", "kp_per_K", "ti_s", "u_max",
+        "horizons", "prediction", "weights", "q_per_mK2", "constraints", "valve_max", "variant", "variants",
+        "parameters", "unit", "source", "water_density_kg_m3", "estimator", "solver", "plant_mismatch"]
+keys = st.one_of(st.sampled_from(KEYS), st.text(max_size=8))
+docs = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                                     st.dictionaries(keys, inner, max_size=6)), max_leaves=20)
+
+
+def _loads_or_config_error(fn, doc):
+    try:
+        fn(doc)
+    except ConfigError:
+        pass
+
+
+@FAST
+@given(docs)
+def test_scenario_loader_total(doc):
+    _loads_or_config_error(lambda d: scenario_from_mapping(d), doc)
+
+
+@FAST
+@given(st.dictionaries(keys, docs, max_size=5))
+def test_mpc_loader_total(doc):
+    _loads_or_config_error(lambda d: mpc_config_from_mapping(d), doc)
+
+
+@FAST
+@given(docs)
+def test_pid_loader_total(doc):
+    _loads_or_config_error(lambda d: pid_gains_from_mapping(d), doc)
+
+
+@FAST
+@given(st.dictionaries(keys, docs, max_size=4))
+def test_plant_params_loader_total(doc):
+    _loads_or_config_error(lambda d: params_from_mapping(d), doc)
+
+
+@FAST
+@given(st.text(alphabet=st.sampled_from(list("t_g1234cw:;.-naifrozedpoutgeinf ")), max_size=40))
+def test_sensor_fault_spec_total(text):
+    from rfgun_ros.nodes.plant_sim import parse_sensor_faults
+    try:
+        out = parse_sensor_faults(text)
+    except ConfigError:
+        return
+    for sensor, kind, t0, t1 in out:
+        assert 0 <= t0 < t1 and math.isfinite(t1)
+
+
+# ---- node callbacks ----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def rclpy_ctx():
+    import rclpy
+    rclpy.init()
+    yield rclpy
+    rclpy.try_shutdown()
+
+
+stamps = st.tuples(st.integers(0, 2**31 - 1), st.integers(0, 10**9 - 1))
+values = st.floats(allow_nan=True, allow_infinity=True)
+names = st.lists(st.sampled_from(["cold_water_valve", "forward_power", "heater", "pump", "", "x"]), max_size=4)
+
+
+def _joint(stamp, nm, pos, frame=""):
+    from sensor_msgs.msg import JointState
+    m = JointState()
+    m.header.stamp.sec, m.header.stamp.nanosec = stamp
+    m.header.frame_id = frame
+    m.name = nm
+    m.position = pos
+    return m
+
+
+@pytest.fixture(scope="module")
+def plant(rclpy_ctx, tmp_path_factory):
+    import yaml
+    from rclpy.parameter import Parameter
+    from rfgun_ros.nodes.plant_sim import PlantSim
+    scn = tmp_path_factory.mktemp("prop") / "p.yaml"
+    scn.write_text(yaml.safe_dump({"format": "rfgun_ros/scenario/1", "name": "p", "duration_s": 100000,
+                                   "seed": 1, "cold_water_degC": 40.0}))
+
+    class Plant(PlantSim):
+        def __init__(self):
+            import rclpy.node
+            orig = rclpy.node.Node.__init__
+
+            def init(node_self, name, **kw):
+                orig(node_self, name, parameter_overrides=[Parameter("scenario", value=str(scn)),
+                                                           Parameter("controller_node", value="ctrl")], **kw)
+            rclpy.node.Node.__init__ = init
+            try:
+                super().__init__()
+            finally:
+                rclpy.node.Node.__init__ = orig
+    node = Plant()
+    node.controller = "ctrl"
+    node._publish_tick()
+    yield node
+    node.destroy_node()
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_plant_callbacks_never_crash_or_apply_garbage(plant, data):
+    t_ns = plant._t_ns()
+    stamp = data.draw(st.one_of(stamps, st.just((t_ns // 10**9, t_ns % 10**9))))
+    nm = data.draw(names)
+    pos = data.draw(st.lists(values, min_size=0, max_size=len(nm) + 1))
+    frame = data.draw(st.sampled_from(["ctrl", "ctrl", "intruder", ""]))
+    which = data.draw(st.sampled_from(["valve", "pfor"]))
+    before = dict(plant.counts)
+    k_before = plant.runner.k
+    msg = _joint(stamp, nm, pos, frame)
+    try:
+        (plant._on_valve if which == "valve" else plant._on_pfor)(msg)
+    except (ValueError, AssertionError) as exc:   # rclpy rejects a malformed message at construction
+        raise AssertionError(f"callback raised {exc!r}") from exc
+    assert all(plant.counts[k] >= before[k] for k in before)
+    assert plant.runner.k in (k_before, k_before + 1)
+    if plant.answer_valve is not None:
+        assert math.isfinite(plant.answer_valve) and 0.0 <= plant.answer_valve <= 1.0
+    if plant.answer_pfor is not None:
+        assert math.isfinite(plant.answer_pfor) and plant.answer_pfor >= 0.0
+    assert math.isfinite(plant.last_valve) and 0.0 <= plant.last_valve <= 1.0
+    assert math.isfinite(plant.runner.sim.x[0])
+
+
+@pytest.fixture(scope="module")
+def pid(rclpy_ctx):
+    from rfgun_ros.nodes.pid_controller import PidControllerNode
+    node = PidControllerNode()
+    sent = []
+    orig = node.publish
+
+    def publish(pub, msg):
+        if pub is node.pub_cmd:
+            sent.append(list(msg.position))
+        orig(pub, msg)
+    node.publish = publish
+    node.sent = sent
+    yield node
+    node.destroy_node()
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_controller_callbacks_never_crash_or_command_garbage(pid, data):
+    from sensor_msgs.msg import Temperature
+    k = data.draw(st.integers(0, 50))
+    stamp = (k, 0)
+    kind = data.draw(st.sampled_from(["t_g", "setpoint", "actuators"]))
+    if kind == "actuators":
+        nm = data.draw(st.lists(st.sampled_from(["cold_water_valve", "heater", "pump", "z"]), max_size=4))
+        msg = _joint(stamp, nm, data.draw(st.lists(values, min_size=len(nm), max_size=len(nm))))
+        pid._on_act(msg)
+    else:
+        m = Temperature()
+        m.header.stamp.sec, m.header.stamp.nanosec = stamp
+        m.temperature = data.draw(st.one_of(values, st.floats(61.3, 61.4)))
+        m.variance = data.draw(st.one_of(values, st.just(1e-6)))
+        pid._on_temp(kind, m)
+    pid._check_pending()
+    for cmd in pid.sent:
+        assert len(cmd) == 1 and math.isfinite(cmd[0]) and 0.0 <= cmd[0] <= 1.0, cmd
