@@ -1,7 +1,9 @@
 """Benchmark: identification time for a 24 h, 1 Hz data set (issue #5 goal: < 60 s).
 
-Data: ``rfgun_ros.estimation.generate``, eight seeded 3-h closed-loop runs (1 mK noise) that stay
-near the set point, fitted together as 24 h (``rfgun identify`` takes several bags). Timed:
+Data: ``rfgun_ros.estimation.generate``, eight 3-h closed-loop runs (1 mK noise) fitted together as
+24 h (``rfgun identify`` takes several bags). Only seeds whose run stays within 20 mK of the set
+point are used (most 3-h runs leave it for the cold branch); with fewer than eight such seeds
+among the first 40 the kept runs repeat (the timing is what is measured). Timed:
 
 * componentwise (Sec. 4.1): detuning regression + circuit fit + gun fit, all 24 h;
 * overall (Sec. 4.2) on the default window (the first 3 h) and on the whole 24 h;
@@ -63,16 +65,21 @@ def main() -> int:
     # within 20 mK are kept, and the set is one 24 h Dataset of concatenated segments
     t = time.perf_counter()
     segs, seed, tried = [], args.seed, 0
-    while sum(d.duration_s for d in segs) < args.hours * 3600.0 - 1 and tried < 60:
+    n_seg = int(round(args.hours / 3.0))
+    while len(segs) < n_seg and tried < 40:
         spec = GenerationSpec("bench", 3 * 3600.0, seed=seed)
         d, _ = generate(spec)
         if np.max(np.abs(d.truth_t_g - d["setpoint"])) < 0.020:
             segs.append(d)
         seed += 1
         tried += 1
+    if not segs:
+        raise SystemExit("no seed gave a run near the set point")
+    kept = len(segs)
+    segs = [segs[i % kept] for i in range(n_seg)]      # too few good seeds: the runs repeat
     ds = concatenate(segs)
-    print(f"data: {ds.n} samples ({ds.n / 3600:.1f} h at 1 Hz) from {len(segs)} runs of 3 h ({tried} seeds tried), "
-          f"generated in {time.perf_counter() - t:.1f} s", flush=True)
+    print(f"data: {ds.n} samples ({ds.n / 3600:.1f} h at 1 Hz) = {n_seg} runs of 3 h from {kept} distinct seeds "
+          f"({tried} tried; the others left the set point), generated in {time.perf_counter() - t:.1f} s", flush=True)
     truth, nom = true_params(spec), load_nominal()
     rows = []
 

@@ -79,6 +79,10 @@ parameters:
     value: 0.8
     unit: s
     source: "T_LLRF of eq. (40), Fig. 14"
+  llrf_amplitude_time_constant_s:
+    value: 0.1
+    unit: s
+    source: "physical amplitude loop: intra-pulse feedback holds the flattop |V_cav|, pulse-to-pulse feedforward adapts within about one pulse (0.1 s at 10 Hz); the 0.8 s of eq. (40) is a black-box fit of averaged P_for data, and as a lag of the amplitude loop it would let P_diss sag by 2 T P_0 alpha^2 dT dT_g/dt, a negative heat capacity that makes the gun run away below -3 mK"
   klystron_max_power_W:
     value: 60000.0
     unit: W

@@ -72,6 +72,8 @@ class PlantRunner:
         self.period_s = scenario.control_period_s
         self.k = 0
         self.valve_applied = self.op.valve
+        # actuator readback: the positions applied over [t_k-1, t_k) (at k = 0 the initial ones)
+        self.heater_applied, self.pump_applied = ex.heater_fraction, ex.pump_fraction
         self.p_for_W = self.op.inputs[1]
         self._noise_std = scenario.sensor_noise_std_K
 
@@ -82,20 +84,21 @@ class PlantRunner:
     def measure(self) -> Measurement:
         """Sensors at t_k; draws the noise of this tick (fixed order: T_g, T_1..T_4, T_cw)."""
         ex = self.scenario.inputs_at(self.t_s)
-        u = (ex.setpoint_degC, self.p_for_W, ex.heater_fraction, self.valve_applied, ex.cold_water_degC,
-             ex.pump_fraction)
+        u = (ex.setpoint_degC, self.p_for_W, self.heater_applied, self.valve_applied, ex.cold_water_degC,
+             self.pump_applied)
         y = self.sim.outputs(u)
         noise = self.rng.standard_normal(6) * self._noise_std if self._noise_std > 0 else np.zeros(6)
         vals = [y[0], y[1], y[2], y[3], y[4], ex.cold_water_degC]
         n = [v + float(e) for v, e in zip(vals, noise)]
         return Measurement(self.t_s, n[0], n[1], n[2], n[3], n[4], n[5], ex.setpoint_degC, self.valve_applied,
-                           ex.heater_fraction, ex.pump_fraction, self.p_for_W, y[0])
+                           self.heater_applied, self.pump_applied, self.p_for_W, y[0])
 
     def advance(self, valve_cmd: float, p_for_W: float) -> None:
         """Integrate [t_k, t_k+1) with the valve command and the tick's average forward power."""
         ex = self.scenario.inputs_at(self.t_s)
         v = min(max(float(valve_cmd), 0.0), 1.0) if math.isfinite(valve_cmd) else self.valve_applied
         self.valve_applied = v
+        self.heater_applied, self.pump_applied = ex.heater_fraction, ex.pump_fraction
         self.p_for_W = max(float(p_for_W), 0.0)
         u = (ex.setpoint_degC, self.p_for_W, ex.heater_fraction, v, ex.cold_water_degC, ex.pump_fraction)
         # amplitude loop: the LLRF chose this tick's power for the detuning at T_g(t_k) and holds
@@ -131,6 +134,12 @@ class LlrfRunner:
                 self.llrf.reset(0.0)
                 pulses.append(0.0)
         return sum(pulses) / len(pulses), pulses
+
+    def cavity_power_W(self, p_avg_W: float, t_g_true: float, setpoint: float) -> float:
+        """Power into the cavity P_for cos^2 psi = P_for / (1 + tan^2 psi) at the tick's detuning
+        (what an LLRF probe signal gives; the plant dissipates (R_L/R_sh) times it, eqs. (7), (19))."""
+        tp = self.params.detuning_coeff_per_K * (t_g_true - setpoint)
+        return p_avg_W / (1.0 + tp * tp)
 
 
 @dataclass

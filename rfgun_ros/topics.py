@@ -56,6 +56,7 @@ DIAGNOSTICS = "/diagnostics"
 ACTUATOR_JOINTS = ("cold_water_valve", "heater", "pump")
 VALVE_JOINT = "cold_water_valve"
 FORWARD_POWER_JOINT = "forward_power"
+CAVITY_POWER_JOINT = "cavity_power"
 
 PLANT = "plant_sim"
 LLRF = "llrf_emulator"
@@ -83,9 +84,9 @@ TOPICS: tuple[Topic, ...] = (
           (LLRF, RECORDER), "noise-free T_g (evaluation; the LLRF's detuning follows the real cavity)"),
     Topic(ACTUATORS, "sensor_msgs/msg/JointState", "1 (fractions 0..1)", "1 per tick", "data", PLANT,
           (*CONTROLLERS, RECORDER),
-          "applied alpha_v, alpha_h, alpha_p over [t_k, t_k+1) (names cold_water_valve, heater, pump)"),
+          "readback of alpha_v, alpha_h, alpha_p applied over [t_k-1, t_k) (k = 0: initial); names cold_water_valve, heater, pump"),
     Topic(FORWARD_POWER, "sensor_msgs/msg/JointState", "W", "1 per tick (10 RF pulses)", "command", LLRF,
-          (PLANT, RECORDER), "average forward power P_for over [t_k, t_k+1) (eq. 36), name forward_power"),
+          (PLANT, RECORDER), "average forward power P_for over [t_k, t_k+1) (eq. 36), name forward_power; cavity_power = P_for / (1 + tan^2 psi) at the tick's detuning"),
     Topic(VALVE_COMMAND, "sensor_msgs/msg/JointState", "1 (fraction 0..1)", "1 per tick", "command",
           "pid_controller or mpc_controller", (PLANT, RECORDER),
           "cold-water valve command alpha_v answering the measurements stamped t_k"),

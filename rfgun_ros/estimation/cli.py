@@ -148,7 +148,7 @@ def register(sub) -> None:
     p.add_argument("--no-plots", action="store_true", help="write no PNGs")
     p.add_argument("--no-overall", action="store_true", help="componentwise fits only (Sec. 4.1)")
     p.add_argument("--overall-window-s", type=float, default=3 * 3600.0,
-                   help="seconds of each bag used by the overall fine-tuning (default 10800)")
+                   help="seconds of data (from the first bag on) used by the overall fine-tuning (default 10800)")
     p.add_argument("--overall-step-s", type=float, default=0.5,
                    help="integration step of the closed-circuit model, s (default 0.5)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress line")

@@ -70,6 +70,8 @@ FIXED_PARAMS = {
 }
 #: noise level assumed for a sensor whose recorded variance is 0 or missing, K
 DEFAULT_SIGMA_K = 1.0e-3
+#: a data set's window shorter than this is not used by the overall fit, s
+MIN_OVERALL_S = 600.0
 #: samples skipped at the start of each data set in the circuit fit (delays reach before t_0)
 CIRCUIT_SKIP_S = 120.0
 #: samples skipped at the start in the gun fit (initial pipe/gun state from noisy samples)

@@ -4,7 +4,7 @@
 (:func:`rfgun_ros.estimation.models.simulate_overall`: the return water T_1 of the model feeds
 the model circuit, whose T_4 feeds the model gun), fitted to all five temperatures. The overall
 simulation is the expensive part (about 1 s per simulated hour and pass, independent of the
-number of parameter columns), so it runs on the first ``window_s`` of each data set.
+number of parameter columns), so it runs on the first ``window_s`` seconds of the data.
 
 :func:`identify` = circuit fit -> gun fit (with the circuit's T_v) -> overall fit, then the
 fit figures (:mod:`.metrics`) on the identification and the validation data.
@@ -30,7 +30,7 @@ from rfgun_ros.model.parameters import PlantParams
 log = logging.getLogger(__name__)
 
 OUTPUTS = ("t_g", "t_1", "t_2", "t_3", "t_4")
-#: default window of each data set used by the overall fine-tuning, s
+#: default amount of data (s, from the first data set on) used by the overall fine-tuning
 DEFAULT_WINDOW_S = 3 * 3600.0
 
 
@@ -55,8 +55,15 @@ def fit_overall(datasets: Sequence[Dataset], start: PlantParams, *, names: Seque
                 window_s: float | None = DEFAULT_WINDOW_S, step_s: float = 0.5,
                 progress: ProgressFn | None = None, **kw) -> FitResult:
     """Sec. 4.2: fit ``names`` (default :func:`overall_params`) with the closed-circuit model to all
-    five temperatures, on the first ``window_s`` of each data set."""
-    sets = [window(ds, window_s) for ds in datasets]
+    five temperatures, on the first ``window_s`` seconds of data in total (from the first data set
+    on; None: everything)."""
+    sets, left = [], window_s
+    for ds in datasets:
+        if left is not None and left < C.MIN_OVERALL_S:
+            break
+        w = window(ds, left)
+        sets.append(w)
+        left = None if left is None else left - w.duration_s
     names = overall_params(datasets) if names is None else names
 
     def residuals(pp):

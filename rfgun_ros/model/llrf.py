@@ -8,7 +8,8 @@ repetition rate). The paper does not state the unit of its fit (40); NOTES.md er
    Eq. (40) relates deviations; ``P_for,0`` is the operating-point forward power.
 2. :class:`AmplitudeLoop` -- physically consistent: the LLRF holds |V_cav| at the amplitude set
    point. By eq. (15) that needs ``P_req = P_for,0 (1 + tan^2 psi)`` (NOTES.md erratum 5: the
-   paper's eq. (39) inverts this), tracked with the loop's time constant ``T_LLRF`` and limited to
+   paper's eq. (39) inverts this), tracked with the loop's own time constant
+   ``llrf_amplitude_time_constant_s`` (about one RF pulse; not the 0.8 s of the fit) and limited to
    ``[0, P_klystron,max]``. Then ``P_diss`` stays constant while the loop is not saturated.
 
 Both step with the RF repetition period (0.1 s at 10 Hz) or any ``dt``; ``step`` uses the exact
@@ -82,6 +83,6 @@ def make_llrf(kind: str, params: PlantParams, initial_power_W: float | None = No
         return LlrfFit(params.llrf_fit_gain_W, params.llrf_fit_time_constant_s,
                        params.detuning_coeff_per_K, params.klystron_max_power_W)
     if kind == "amplitude_loop":
-        return AmplitudeLoop(params.llrf_fit_time_constant_s, params.detuning_coeff_per_K,
+        return AmplitudeLoop(params.llrf_amplitude_time_constant_s, params.detuning_coeff_per_K,
                              params.klystron_max_power_W, power_W=p0)
     raise ConfigError(f"llrf model = {kind!r}: expected one of {LLRF_MODELS}")

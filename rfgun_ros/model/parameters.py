@@ -56,6 +56,8 @@ PARAMETER_SPECS: dict[str, ParamSpec] = {
     "loaded_impedance_ohm": ParamSpec("Ohm", "positive", "R_L", "loaded shunt impedance, eq. (15)"),
     "llrf_fit_gain_W": ParamSpec("W", "nonzero", "K_LLRF", "gain of the LLRF fit, eq. (40)"),
     "llrf_fit_time_constant_s": ParamSpec("s", "positive", "T_LLRF", "time constant of the LLRF fit, eq. (40)"),
+    "llrf_amplitude_time_constant_s": ParamSpec("s", "positive", "T_amp",
+                                                "time constant of the LLRF amplitude loop's forward power"),
     "klystron_max_power_W": ParamSpec("W", "positive", "P_for,max", "klystron limit of average forward power"),
     "rf_repetition_Hz": ParamSpec("Hz", "positive", "f_rep", "RF pulse repetition rate, eq. (36)"),
     "rf_flattop_s": ParamSpec("s", "positive", "tau", "RF flattop duration, eq. (36)"),
@@ -134,6 +136,7 @@ class PlantParams:
     loaded_impedance_ohm: float
     llrf_fit_gain_W: float
     llrf_fit_time_constant_s: float
+    llrf_amplitude_time_constant_s: float
     klystron_max_power_W: float
     rf_repetition_Hz: float
     rf_flattop_s: float

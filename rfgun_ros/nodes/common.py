@@ -325,7 +325,7 @@ class ControllerNode(ParamNode):
         self.holding = False          # T_g lost: the command is held
         self.last_applied = math.nan  # last valid applied-valve readback
         self.bad_inputs = 0           # ticks without a valid applied valve, non-finite controller outputs
-        self.sent: tuple[int, float] | None = None   # (t_ns, command) of the last new tick answered
+        self.last_answer: tuple[int, float] | None = None   # (t_ns, command) of the last new tick answered
         self.mismatch_run = 0         # consecutive ticks whose readback differs from our command
         self.mismatch_ticks = 0       # all such ticks
         self.valve_fault = False      # reported: the valve does not follow the commands
@@ -410,7 +410,7 @@ class ControllerNode(ParamNode):
             while self.recent_cmds and self.recent_cmds[0][0] <= m.t_s - window + 1e-6:  # (s, float stamps)
                 self.recent_cmds.pop(0)
         self.last_cmd = cmd
-        self.sent = (t_ns, cmd)
+        self.last_answer = (t_ns, cmd)
         self.ticks += 1
         # frame_id = this node's name: the plant applies only its configured controller's commands
         self.publish(self.pub_cmd, topics.joint_state(t_ns, [topics.VALVE_JOINT], [cmd], frame_id=self.get_name()))
@@ -442,10 +442,10 @@ class ControllerNode(ParamNode):
         """Stuck valve: the readback at t_k must equal our command of t_k-1 (the plant applies it
         over [t_k-1, t_k)); ``valve_mismatch_ticks`` consecutive differences are reported (WARN on
         ``rfgun/<node>/valve``), as is the recovery."""
-        if self.sent is None or not 0 < t_ns - self.sent[0] <= topics.seconds_to_ns(1.5 * self._period_s()):
+        if self.last_answer is None or not 0 < t_ns - self.last_answer[0] <= topics.seconds_to_ns(1.5 * self._period_s()):
             self.mismatch_run = 0
             return
-        if abs(m.valve_applied - self.sent[1]) > self.p("valve_mismatch_tol"):
+        if abs(m.valve_applied - self.last_answer[1]) > self.p("valve_mismatch_tol"):
             self.mismatch_run += 1
             self.mismatch_ticks += 1
         else:
@@ -453,7 +453,7 @@ class ControllerNode(ParamNode):
         fault = self.mismatch_run >= self.p("valve_mismatch_ticks")
         if fault != self.valve_fault or (fault and t_ns >= self.next_sensor_diag_ns):
             self.valve_fault = fault
-            text = (f"valve not following: commanded {self.sent[1]:.5f}, reported {m.valve_applied:.5f} "
+            text = (f"valve not following: commanded {self.last_answer[1]:.5f}, reported {m.valve_applied:.5f} "
                     f"for {self.mismatch_run} ticks" if fault else "valve follows the commands")
             if fault:
                 self.get_logger().warning(f"t = {m.t_s:.1f} s: {text}")

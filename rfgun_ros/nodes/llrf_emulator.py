@@ -18,6 +18,7 @@ from rfgun_ros.scenario import load_scenario
 
 
 class LlrfEmulator(ParamNode):
+    JOINTS = (topics.FORWARD_POWER_JOINT, topics.CAVITY_POWER_JOINT)
     PARAMS = {
         "scenario": Param("default", "scenario name or YAML path (RF power profile, trips)", read_only=True),
         "model": Param("", "LLRF model: '' = the scenario's, 'fit' (eq. 40) or 'amplitude_loop'",
@@ -38,7 +39,7 @@ class LlrfEmulator(ParamNode):
         self.sp = {}
         self.last_ns = -1
         self.next_diag_ns = 0
-        self.last_power = 0.0
+        self.last_answer = (0.0, 0.0)
         self.get_logger().info(f"LLRF model {self.runner.model_name}, {self.runner.pulses_per_tick} pulses per tick")
 
     def _on_tg(self, msg: Temperature) -> None:
@@ -56,15 +57,15 @@ class LlrfEmulator(ParamNode):
         if t_ns <= self.last_ns:
             # a re-sent tick: answer again with the same value, without stepping the LLRF twice
             if t_ns == self.last_ns:
-                self.publish(self.pub, topics.joint_state(t_ns, [topics.FORWARD_POWER_JOINT], [self.last_power]))
+                self.publish(self.pub, topics.joint_state(t_ns, self.JOINTS, self.last_answer))
             return
         for d in (self.t_g, self.sp):  # drop halves of older ticks that will never complete
             for k in [k for k in d if k < t_ns]:
                 del d[k]
         self.last_ns = t_ns
         p_avg, _ = self.runner.tick(t_ns * 1e-9, t_g, sp)
-        self.last_power = p_avg
-        self.publish(self.pub, topics.joint_state(t_ns, [topics.FORWARD_POWER_JOINT], [p_avg]))
+        self.last_answer = (p_avg, self.runner.cavity_power_W(p_avg, t_g, sp))
+        self.publish(self.pub, topics.joint_state(t_ns, self.JOINTS, self.last_answer))
         if t_ns >= self.next_diag_ns:
             self.next_diag_ns = t_ns + topics.seconds_to_ns(self.p("diagnostics_period_s"))
             llrf = self.runner.llrf

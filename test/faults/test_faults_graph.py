@@ -463,7 +463,12 @@ def test_sensor_faults_on_t_g(tmp_path, ros_env):
     assert levels[max(levels)] == 0 and levels.get(100) == 0
     truth = np.array(list(_by_stamp(bag, topics.TRUTH_T_G).values()))
     dev = np.abs(truth - load_scenario(scn).inputs_at(0.0).setpoint_degC)
-    assert np.max(dev) < 10e-3, f"max |T_g - SP| = {np.max(dev) * 1e3:.2f} mK"
+    # stated bands: +-10 mK while T_g is measured (and 30 s after a loss), +-20 mK while held blind
+    blind = np.zeros(len(dev), bool)
+    for a, b in episodes:
+        blind[a:min(b + 30, len(dev))] = True
+    assert np.max(dev[~blind]) < 10e-3, f"max |T_g - SP| with T_g measured = {np.max(dev[~blind]) * 1e3:.2f} mK"
+    assert np.max(dev) < 20e-3, f"max |T_g - SP| while held = {np.max(dev) * 1e3:.2f} mK"
 
 
 def _soak_schedule(rng: np.random.Generator, duration_s: int) -> tuple[str, list[tuple[int, int, str]], int]:

@@ -169,7 +169,7 @@ def pid(rclpy_ctx):
             sent.append(list(msg.position))
         orig(pub, msg)
     node.publish = publish
-    node.sent = sent
+    node.published_cmds = sent
     yield node
     node.destroy_node()
 
@@ -192,5 +192,5 @@ def test_controller_callbacks_never_crash_or_command_garbage(pid, data):
         m.variance = data.draw(st.one_of(values, st.just(1e-6)))
         pid._on_temp(kind, m)
     pid._check_pending()
-    for cmd in pid.sent:
+    for cmd in pid.published_cmds:
         assert len(cmd) == 1 and math.isfinite(cmd[0]) and 0.0 <= cmd[0] <= 1.0, cmd

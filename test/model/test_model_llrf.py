@@ -62,7 +62,7 @@ def test_amplitude_loop_tracks_with_its_time_constant(params):
     target = loop.required_power_W(sp + d_t, sp, p0)
     out = np.array([loop.step(0.1, sp + d_t, sp, p0) for _ in range(30)])
     t = 0.1 * np.arange(1, 31)
-    expect = target + (p0 - target) * np.exp(-t / p.llrf_fit_time_constant_s)
+    expect = target + (p0 - target) * np.exp(-t / p.llrf_amplitude_time_constant_s)
     assert np.allclose(out, expect, rtol=0, atol=1e-9)
 
 
