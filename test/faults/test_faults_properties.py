@@ -194,3 +194,92 @@ def test_controller_callbacks_never_crash_or_command_garbage(pid, data):
     pid._check_pending()
     for cmd in pid.published_cmds:
         assert len(cmd) == 1 and math.isfinite(cmd[0]) and 0.0 <= cmd[0] <= 1.0, cmd
+
+
+def _temperature(stamp, value, variance=1e-6):
+    from sensor_msgs.msg import Temperature
+    m = Temperature()
+    m.header.stamp.sec, m.header.stamp.nanosec = stamp
+    m.temperature = value
+    m.variance = variance
+    return m
+
+
+@pytest.fixture(scope="module")
+def llrf(rclpy_ctx):
+    from rfgun_ros.nodes.llrf_emulator import LlrfEmulator
+    node = LlrfEmulator()
+    sent = []
+    orig = node.publish
+
+    def publish(pub, msg):
+        if pub is node.pub:
+            sent.append(list(msg.position))
+        orig(pub, msg)
+    node.publish = publish
+    node.sent = sent
+    yield node
+    node.destroy_node()
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_llrf_callbacks_never_crash_or_publish_garbage(llrf, data):
+    """Arbitrary temperatures and stamps on the LLRF's inputs: no exception, and every answer it
+    publishes is a finite, non-negative power no larger than the klystron limit."""
+    k = data.draw(st.integers(0, 40))
+    value = data.draw(st.one_of(values, st.floats(61.3, 61.4)))
+    (llrf._on_tg if data.draw(st.booleans()) else llrf._on_sp)(_temperature((k, 0), value))
+    p_max = llrf.runner.params.klystron_max_power_W
+    for p_for, p_cav in llrf.sent:
+        assert math.isfinite(p_for) and 0.0 <= p_for <= p_max * (1 + 1e-12), (p_for, p_cav)
+        assert math.isfinite(p_cav) and 0.0 <= p_cav <= p_for * (1 + 1e-12), (p_for, p_cav)
+
+
+@pytest.fixture(scope="module")
+def mpc_node(rclpy_ctx):
+    from rfgun_ros.nodes.mpc_controller import MpcControllerNode
+    node = MpcControllerNode()
+    sent = []
+    orig = node.publish
+
+    def publish(pub, msg):
+        if pub is node.pub_cmd:
+            sent.append(list(msg.position))
+        orig(pub, msg)
+    node.publish = publish
+    node.published_cmds = sent
+    yield node
+    node.destroy_node()
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_mpc_node_callbacks_never_crash_or_command_garbage(mpc_node, data):
+    """Arbitrary values on every input of the MPC node (all sensors, set point, actuators): no
+    exception, and every command it publishes is a finite valve position in [0, 1]."""
+    k = data.draw(st.integers(0, 30))
+    kind = data.draw(st.sampled_from(["t_g", "t_1", "t_2", "t_3", "t_4", "t_cw", "setpoint", "actuators"]))
+    if kind == "actuators":
+        nm = data.draw(st.lists(st.sampled_from(["cold_water_valve", "heater", "pump", "z"]), max_size=4))
+        mpc_node._on_act(_joint((k, 0), nm, data.draw(st.lists(values, min_size=len(nm), max_size=len(nm)))))
+    else:
+        mpc_node._on_temp(kind, _temperature((k, 0), data.draw(st.one_of(values, st.floats(40.0, 62.0)))))
+    mpc_node._check_pending()
+    for cmd in mpc_node.published_cmds:
+        assert len(cmd) == 1 and math.isfinite(cmd[0]) and 0.0 <= cmd[0] <= 1.0, cmd
+
+
+def test_llrf_and_mpc_fixtures_answer_a_valid_tick(llrf, mpc_node):
+    """The property tests above are not vacuous: a complete valid tick gets exactly one answer."""
+    n0 = len(llrf.sent)
+    llrf._on_tg(_temperature((1000, 0), 61.35))
+    llrf._on_sp(_temperature((1000, 0), 61.35))
+    assert len(llrf.sent) == n0 + 1
+    m0 = len(mpc_node.published_cmds)
+    for s, v in (("t_g", 61.35), ("t_1", 57.37), ("t_2", 57.37), ("t_3", 57.48), ("t_4", 53.42),
+                 ("t_cw", 40.0), ("setpoint", 61.35)):
+        mpc_node._on_temp(s, _temperature((1000, 0), v))
+    mpc_node._on_act(_joint((1000, 0), ["cold_water_valve", "heater", "pump"], [0.4237, 0.1, 0.7]))
+    mpc_node._check_pending()
+    assert len(mpc_node.published_cmds) == m0 + 1
