@@ -30,6 +30,7 @@ from rfgun_ros import topics
 from rfgun_ros.bag import bag_info, read_messages
 from rfgun_ros.errors import BagError, ConfigError
 from rfgun_ros.report import resolve_bag
+from rfgun_ros.runlog import save_figure
 
 CONTROLLER_MODULES = {"pid": "rfgun_ros.nodes.pid_controller", "mpc": "rfgun_ros.nodes.mpc_controller"}
 #: topics each controller needs for a tick (rfgun_ros.nodes: ControllerNode.REQUIRED)
@@ -151,13 +152,7 @@ def plot_shadow(bag, applied: dict[int, float], shadow: dict[int, float], out_pn
     ax[2].set_ylabel("T_g - T_g,SP measured [mK]")
     ax[2].set_xlabel("recorded time [s]")
     ax[0].set_title(title or "shadow mode: valve commands")
-    for a in ax:
-        a.grid(True, lw=0.3)
-    fig.tight_layout()
-    out = Path(out_png)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, ax, out_png)
 
 
 def _replayed_topics(info: dict) -> list[str]:

@@ -89,7 +89,13 @@ def plot_runs(runs: dict[str, RunSeries], out_png: str | Path, title: str = "") 
     ax[3].set_xlabel("plant time [h]")
     ax[0].legend(loc="upper right", fontsize=8)
     ax[0].set_title(title or "gun temperature deviation (true T_g), cf. Fig. 16")
-    for a in ax:
+    return save_figure(fig, ax, out_png)
+
+
+def save_figure(fig, axes, out_png: str | Path) -> Path:
+    """Grid on every axis, tight layout, write the PNG, close the figure."""
+    import matplotlib.pyplot as plt
+    for a in axes:
         a.grid(True, lw=0.3)
     fig.tight_layout()
     out = Path(out_png)

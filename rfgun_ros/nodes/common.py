@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +46,15 @@ def nonneg(v) -> str | None:
 
 def fraction(v) -> str | None:
     return None if isinstance(v, (int, float)) and 0.0 <= v <= 1.0 else "expected a fraction in [0, 1]"
+
+
+def regex_list(v) -> str | None:
+    try:
+        for pat in v:
+            re.compile(pat)
+    except (re.error, TypeError) as exc:
+        return f"not a list of regular expressions ({exc})"
+    return None
 
 
 def one_of(*choices) -> Callable[[Any], str | None]:

@@ -49,19 +49,10 @@ from std_srvs.srv import Trigger
 from rfgun_ros import topics
 from rfgun_ros.bag import bag_info, read_raw, read_raw_tolerant
 from rfgun_ros.errors import BagError, ConfigError
-from rfgun_ros.nodes.common import OK, Param, ParamNode, nonneg, positive, run
+from rfgun_ros.nodes.common import OK, Param, ParamNode, nonneg, positive, regex_list, run
 from rfgun_ros.report import resolve_bag
 
 MIN_DEPTH = 1000
-
-
-def _regex_list(v) -> str | None:
-    try:
-        for pat in v:
-            re.compile(pat)
-    except (re.error, TypeError) as exc:
-        return f"not a list of regular expressions ({exc})"
-    return None
 
 
 def parse_remaps(entries) -> dict[str, str]:
@@ -125,10 +116,10 @@ class McapPlayer(ParamNode):
                              read_only=True),
         "start_offset_s": Param(0.0, "skip this many s of log time from the bag's start", nonneg, read_only=True),
         "loop": Param(False, "start again at start_offset_s after the end", read_only=True),
-        "include": Param([".*"], "regular expressions of topics to replay (any match)", _regex_list,
+        "include": Param([".*"], "regular expressions of topics to replay (any match)", regex_list,
                          read_only=True),
         "exclude": Param(["^/rosout$", "^/parameter_events$"], "regular expressions of topics not to replay",
-                         _regex_list, read_only=True),
+                         regex_list, read_only=True),
         "remap": Param([""], "topic remappings '/from:=/to'", _remap_list, read_only=True),
         "publish_clock": Param(True, "publish /clock from the log time when the bag's /clock is not replayed",
                                read_only=True),

@@ -17,23 +17,14 @@ from rclpy.clock import Clock, ClockType
 from rfgun_ros import topics
 from rfgun_ros.bag import BagWriter, qos_profiles_yaml
 from rfgun_ros.errors import BagError, ConfigError
-from rfgun_ros.nodes.common import OK, Param, ParamNode, positive, run
-
-
-def _regex_list(v) -> str | None:
-    try:
-        for pat in v:
-            re.compile(pat)
-    except (re.error, TypeError) as exc:
-        return f"not a list of regular expressions ({exc})"
-    return None
+from rfgun_ros.nodes.common import OK, Param, ParamNode, positive, regex_list, run
 
 
 class McapRecorder(ParamNode):
     PARAMS = {
         "output": Param("", "bag file to write (.mcap); must not exist", read_only=True),
-        "include": Param([".*"], "regular expressions of topics to record (any match)", _regex_list),
-        "exclude": Param(["^/parameter_events$"], "regular expressions of topics to skip", _regex_list),
+        "include": Param([".*"], "regular expressions of topics to record (any match)", regex_list),
+        "exclude": Param(["^/parameter_events$"], "regular expressions of topics to skip", regex_list),
         "discovery_period_s": Param(0.1, "wall s between topic discovery passes", positive),
         "compression": Param("zstd", "chunk compression: zstd, lz4 or none", read_only=True),
         "chunk_size": Param(1 << 20, "chunk size in bytes", positive, read_only=True),

@@ -157,19 +157,24 @@ def test_plant_callbacks_never_crash_or_apply_garbage(plant, data):
     assert math.isfinite(plant.runner.sim.x[0])
 
 
-@pytest.fixture(scope="module")
-def pid(rclpy_ctx):
-    from rfgun_ros.nodes.pid_controller import PidControllerNode
-    node = PidControllerNode()
+def _capture(node, pub_attr: str) -> list:
+    """Wrap ``node.publish`` so the positions sent on ``node.<pub_attr>`` are collected."""
     sent = []
     orig = node.publish
 
     def publish(pub, msg):
-        if pub is node.pub_cmd:
+        if pub is getattr(node, pub_attr):
             sent.append(list(msg.position))
         orig(pub, msg)
     node.publish = publish
-    node.published_cmds = sent
+    return sent
+
+
+@pytest.fixture(scope="module")
+def pid(rclpy_ctx):
+    from rfgun_ros.nodes.pid_controller import PidControllerNode
+    node = PidControllerNode()
+    node.published_cmds = _capture(node, "pub_cmd")
     yield node
     node.destroy_node()
 
@@ -209,15 +214,7 @@ def _temperature(stamp, value, variance=1e-6):
 def llrf(rclpy_ctx):
     from rfgun_ros.nodes.llrf_emulator import LlrfEmulator
     node = LlrfEmulator()
-    sent = []
-    orig = node.publish
-
-    def publish(pub, msg):
-        if pub is node.pub:
-            sent.append(list(msg.position))
-        orig(pub, msg)
-    node.publish = publish
-    node.sent = sent
+    node.sent = _capture(node, "pub")
     yield node
     node.destroy_node()
 
@@ -240,15 +237,7 @@ def test_llrf_callbacks_never_crash_or_publish_garbage(llrf, data):
 def mpc_node(rclpy_ctx):
     from rfgun_ros.nodes.mpc_controller import MpcControllerNode
     node = MpcControllerNode()
-    sent = []
-    orig = node.publish
-
-    def publish(pub, msg):
-        if pub is node.pub_cmd:
-            sent.append(list(msg.position))
-        orig(pub, msg)
-    node.publish = publish
-    node.published_cmds = sent
+    node.published_cmds = _capture(node, "pub_cmd")
     yield node
     node.destroy_node()
 
