@@ -149,16 +149,32 @@ class GraphWatcher:
             out += [f"{n} not publishing {t}" for n in sorted(miss)]
         return out
 
-    def start_plant(self, timeout_s: float = 10.0) -> bool:
+    def trigger(self, service: str, timeout_s: float = 10.0, retry_s: float = 1.0) -> bool:
+        """Call a std_srvs/Trigger service; True once it answered success.
+
+        The request is repeated every ``retry_s``: Fast DDS may drop a service *response* while the
+        client's response reader is not yet matched ("failed to send response (timeout)" in the
+        server's log), and the start services here are idempotent.
+        """
         from std_srvs.srv import Trigger
-        cli = self.node.create_client(Trigger, "/plant_sim/start")
-        if not cli.wait_for_service(timeout_sec=timeout_s):
+        cli = self.node.create_client(Trigger, service)
+        try:
+            if not cli.wait_for_service(timeout_sec=timeout_s):
+                return False
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                fut = cli.call_async(Trigger.Request())
+                retry_at = time.monotonic() + retry_s
+                while not fut.done() and time.monotonic() < min(retry_at, end):
+                    self.rclpy.spin_once(self.node, timeout_sec=0.05)
+                if fut.done():
+                    return bool(fut.result().success)
             return False
-        fut = cli.call_async(Trigger.Request())
-        end = time.monotonic() + timeout_s
-        while not fut.done() and time.monotonic() < end:
-            self.rclpy.spin_once(self.node, timeout_sec=0.05)
-        return fut.done() and fut.result().success
+        finally:
+            self.node.destroy_client(cli)
+
+    def start_plant(self, timeout_s: float = 10.0) -> bool:
+        return self.trigger("/plant_sim/start", timeout_s)
 
     def close(self) -> None:
         self.node.destroy_node()

@@ -281,7 +281,7 @@ def run_replay(args) -> int:
                       + "; ".join(missing[:6]), file=sys.stderr)
                 return 1
         if not failed:
-            if not _trigger(watcher, "/mcap_player/start"):
+            if not watcher.trigger("/mcap_player/start"):
                 print("rfgun replay: mcap_player did not accept /mcap_player/start", file=sys.stderr)
                 return 1
             _status(f"replaying {src.name} x{args.rate:g} to the shadow {args.controller} controller "
@@ -356,14 +356,3 @@ def run_replay(args) -> int:
     return 1 if failed else 0
 
 
-def _trigger(watcher, service: str, timeout_s: float = 10.0) -> bool:
-    """Call a std_srvs/Trigger service from the launcher's node."""
-    from std_srvs.srv import Trigger
-    cli = watcher.node.create_client(Trigger, service)
-    if not cli.wait_for_service(timeout_sec=timeout_s):
-        return False
-    fut = cli.call_async(Trigger.Request())
-    end = time.monotonic() + timeout_s
-    while not fut.done() and time.monotonic() < end:
-        watcher.rclpy.spin_once(watcher.node, timeout_sec=0.05)
-    return fut.done() and fut.result().success

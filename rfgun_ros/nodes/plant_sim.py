@@ -110,6 +110,9 @@ def _safe_valve(v) -> str | None:
     return None if ok else "expected a valve fraction in [0, 1], or -1 for the trim valve"
 
 
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # rmw's name for a participant whose node info has not arrived
+
+
 class PlantSim(ParamNode):
     PARAMS = {
         "scenario": Param("default", "scenario name (config/scenarios) or YAML path", read_only=True),
@@ -228,8 +231,10 @@ class PlantSim(ParamNode):
         if self.p("require_controller"):
             names = self._valve_publishers()
             if not self.controller:
-                if len(names) != 1:
-                    return False      # none yet, or ambiguous: wait (intruders are reported once running)
+                if len(names) != 1 or UNKNOWN_NODE in names:
+                    # none yet, ambiguous, or DDS has not yet delivered the publisher's node name
+                    # (the graph shows '_NODE_NAME_UNKNOWN_' for a moment): wait
+                    return False
                 self.controller = next(iter(names))
                 self.get_logger().info(f"applying valve commands of node '{self.controller}' only")
             elif self.controller not in names:
@@ -324,7 +329,7 @@ class PlantSim(ParamNode):
         if not self.controller:
             return
         # (a just-discovered endpoint may not have its node name yet: judged at the next check)
-        others = self._valve_publishers() - {self.controller, "_NODE_NAME_UNKNOWN_"}
+        others = self._valve_publishers() - {self.controller, UNKNOWN_NODE}
         if claimed:
             others.add(claimed)
         new = others - self.intruders

@@ -82,8 +82,12 @@ class Probe:
             assert time.monotonic() < end, "mcap_player offered no ~/start service"
             self.spin(0.05)
         fut = cli.call_async(Trigger.Request())
-        while not fut.done():
+        retry_at = time.monotonic() + 1.0
+        while not fut.done():   # a response can be dropped before DDS matched it: ask again
             assert time.monotonic() < end, "~/start not answered"
+            if time.monotonic() > retry_at:
+                fut = cli.call_async(Trigger.Request())
+                retry_at = time.monotonic() + 1.0
             self.ex.spin_once(timeout_sec=0.005)
         assert fut.result().success
         return time.monotonic()
