@@ -340,9 +340,11 @@ def test_controller_killed_then_restarted(tmp_path, ros_env):
         assert abs(cmds[k_first * 1_000_000_000] - safe) <= 1e-12
     tg = _by_stamp(bag, topics.SENSOR_TOPICS["t_g"])
     sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
-    e0, e1 = tg[k_first * 1_000_000_000] - sp, tg[k_ok * 1_000_000_000] - sp
-    expect_first = safe if k_ok == k_first else safe + 0.5 * (e1 - e0 + 1.0 / 20.0 * e0)
-    assert k_ok - k_first <= 1
+    # DDS can take a few lost-mode ticks (0.2 s each) to match the new publisher; the PI has run
+    # on every tick since k_first: u = safe + K_p ((e_ok - e_first) + T_s/T_i sum_{first..ok-1} e)
+    assert k_ok - k_first <= 10
+    es = [tg[k * 1_000_000_000] - sp for k in range(k_first, k_ok + 1)]
+    expect_first = safe if k_ok == k_first else safe + 0.5 * ((es[-1] - es[0]) + 1.0 / 20.0 * sum(es[:-1]))
     assert applied[k_ok] == pytest.approx(expect_first, abs=1e-12)
     # afterwards it controls again: valve moves, T_g returns near the set point
     assert len(set(applied[k_ok:])) > 10
