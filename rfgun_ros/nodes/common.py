@@ -231,6 +231,10 @@ class SensorGuard:
     consecutive ticks although the sensor reports noise (variance > 0; a noise-free simulated
     sensor can legitimately repeat). Counts per (sensor, kind); ``bad_since`` holds the plant time
     (s) at which each currently bad sensor went bad.
+
+    A sensor that has not delivered a single message since this node started is *not yet
+    connected* (DDS discovery matches a restarted node's subscriptions one by one, under load over
+    seconds): its ticks are rejected as well, but counted in ``unconnected``, not as dropouts.
     """
 
     KINDS = ("missing", "nonfinite", "range", "frozen")
@@ -242,6 +246,8 @@ class SensorGuard:
         self.last: dict[str, float] = {}
         self.repeats: dict[str, int] = {n: 0 for n in self.names}
         self.bad_since: dict[str, float] = {}
+        self.seen: set[str] = set()
+        self.unconnected = {n: 0 for n in self.names}
 
     def check(self, t_s: float, raw: dict) -> dict[str, float]:
         """``raw``: {name: value, name + "_var": variance} as received (a name absent = missing).
@@ -250,6 +256,12 @@ class SensorGuard:
         for n in self.names:
             v = raw.get(n)
             kind = None
+            if v is None and n not in self.seen:
+                self.unconnected[n] += 1
+                self.bad_since.setdefault(n, t_s)
+                out[n] = float("nan")
+                continue
+            self.seen.add(n)
             if v is None:
                 kind = "missing"
             elif not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -496,6 +508,8 @@ class ControllerNode(ParamNode):
     def shutdown_hook(self) -> None:
         self.write_stats(self.p("stats_file"), {"ticks": self.ticks, "held_ticks": self.held_ticks,
                                                 "sensor_faults": {k: v for k, v in self.guard.counts.items() if v},
+                                                "sensor_unconnected_ticks": {k: v for k, v in
+                                                                             self.guard.unconnected.items() if v},
                                                 "bad_inputs": self.bad_inputs,
                                                 "valve_mismatch_ticks": self.mismatch_ticks})
 

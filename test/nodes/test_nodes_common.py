@@ -1,0 +1,56 @@
+"""SensorGuard (rfgun_ros/nodes/common.py): the per-reading validity rules of docs/faults.md."""
+
+import math
+
+from rfgun_ros.nodes.common import SensorGuard
+
+
+def _run(guard: SensorGuard, readings):
+    """Feed ``readings`` (value or None = no message; variance 1e-6) at t = 0, 1, 2, ... s;
+    returns the list of accepted flags."""
+    ok = []
+    for k, v in enumerate(readings):
+        raw = {} if v is None else {"t_g": v, "t_g_var": 1e-6}
+        ok.append(math.isfinite(guard.check(float(k), raw)["t_g"]))
+    return ok
+
+
+def test_each_kind_counted_once_per_bad_tick():
+    g = SensorGuard(["t_g"], lo_degC=-50.0, hi_degC=200.0, frozen_ticks=3)
+    readings = [61.0, 61.1, float("nan"), float("inf"), 61.2, 250.0, -60.0, 61.3, None, None, 61.4,
+                62.0, 62.0, 62.0, 62.0, 61.5]
+    ok = _run(g, readings)
+    assert ok == [True, True, False, False, True, False, False, True, False, False, True,
+                  True, True, False, False, True]
+    assert g.counts == {"t_g_missing": 2, "t_g_nonfinite": 2, "t_g_range": 2, "t_g_frozen": 2}
+    assert g.unconnected == {"t_g": 0}
+    assert g.bad_since == {}
+
+
+def test_noise_free_sensor_may_repeat():
+    g = SensorGuard(["t_g"], frozen_ticks=3)
+    for k in range(10):
+        assert g.check(float(k), {"t_g": 61.0, "t_g_var": 0.0})["t_g"] == 61.0
+    assert sum(g.counts.values()) == 0
+
+
+def test_not_yet_connected_is_not_a_dropout():
+    """A restarted controller whose T_g subscription is matched later than the others: the ticks
+    before the first T_g message are rejected (the command is held) but are not sensor faults."""
+    g = SensorGuard(["t_g"], frozen_ticks=0)
+    ok = _run(g, [None] * 7 + [61.0, None, 61.0])
+    assert ok == [False] * 7 + [True, False, True]
+    assert g.unconnected == {"t_g": 7}
+    assert g.counts["t_g_missing"] == 1
+    assert sum(g.counts.values()) == 1
+
+
+def test_bad_since_and_level():
+    g = SensorGuard(["t_g"], frozen_ticks=0)
+    _run(g, [61.0] + [float("nan")] * 25)
+    assert g.bad_since == {"t_g": 1.0}
+    assert g.level(4.0, warn_s=3.0, error_s=20.0)[0] == 1
+    assert g.level(2.0, warn_s=3.0, error_s=20.0)[0] == 0
+    assert g.level(21.0, warn_s=3.0, error_s=20.0)[0] == 2
+    g.check(26.0, {"t_g": 61.0, "t_g_var": 1e-6})
+    assert g.level(26.0, 3.0, 20.0) == (0, "all sensors valid")
