@@ -56,6 +56,8 @@ variants:
     # rank [[I - A, -B_d], [C, C_d]] = n + n_d, checked in test_control_observer.py)
     disturbances: [T_cw, Q_gun, Q_heater, bias_T_1, bias_T_2]
     feedforward_cold_water: false
+    startup_average_samples: 30     # as offset_free_ff below: the slow disturbance states must not
+                               # start from a single noisy reading
     # Tuned per variant on the five results scenarios + an RF step of 400 W (robustness; not in
     # the table) with the in-process loop, grid r in {0.03, 0.1, 0.3, 1}, T_cw noise in {0.003,
     # 0.01, 0.03} K (2026-12-13, numbers in docs/results.md):
@@ -73,21 +75,31 @@ variants:
       bias_T_1: 1.0e-5         # K: as the defaults above; 1e-6 is too slow for the 10 % mismatch
       bias_T_2: 1.0e-5         # K
   offset_free_ff:
-    model_llrf: fit
+    # offset_free + the measured disturbances fed forward: T_cw (Fig. 3) and the LLRF's cavity
+    # (probe) power. With the cavity power measured, the controller's model needs no LLRF model:
+    # the gun's RF heat is a known input ((R_L/R_sh) P_cav, eqs. (7), (19)), held over the horizon.
+    model_llrf: constant_power # P_diss as the known input; the fit (40) would count the LLRF's
+                               # response to the detuning twice (refused by the loader)
     model_delays: true
     disturbances: [T_cw, Q_gun, Q_heater, bias_T_1, bias_T_2]
     feedforward_cold_water: true    # the measured T_cw (Fig. 3) as a known input over the horizon
-    # Tuned per variant (same grid as offset_free plus Q_gun in {1, 3, 4, 5, 7, 10} W, r down to
-    # 0.01). T_cw is measured here, so the estimator need not chase it: a calmer filter turns the
-    # 1 mK sensor noise into less T_g ripple (noise peak 2.9 -> 1.9 mK).
-    r_per_permille2: 0.01      # r 0.1 -> 0.01: the feedforward move after a measured cold-water step
-                               # may be large (cw_step peak 2.5 -> 1.75 mK); noise travel 4.5 -> 6.8
+    feedforward_cavity_power: true  # the LLRF's answer of the tick (cavity power over [t_k, t_k+1))
+    startup_average_samples: 30     # hold the applied valve 30 s at start and converge the estimator
+                               # on the mean reading (noise 1 mK / sqrt(30) = 0.18 mK): converged on
+                               # one reading, the slow Q_gun state took its 1 mK noise for an offset
+                               # and the gun moved by 0.9 mK for minutes (noise scenario, 2026-12-13)
+    # Tuned (2026-12-13, in-process loop, the five results scenarios, noise seeds 1-4, RF steps of
+    # +-1 kW and +3 kW as robustness checks; grid r in {0.01, 0.003, 0.002, 0.001}, Q_gun in
+    # {1, 0.5, 0.3, 0.2, 0.1} W):
+    r_per_permille2: 0.001     # r: with both disturbances measured the moves after a step may be
+                               # large and early; 0.01 -> 0.001: rf_step peak 3.1 -> 2.1 mK, cw_step
+                               # 1.5 -> 0.9 mK; valve travel stays 1/10 of the PID's (noise: 2.2 strokes/h)
     disturbance_noise:
-      T_cw: 0.001              # K: only the unmeasured part (sensor offset of T_cw); 0.01 -> 0.001
-      Q_gun: 5.0               # W: the lower limit for RF steps. 4 W keeps +300 W inside +-10 mK
-                               # (7.6 mK) but runs away at +400 W; 5 W leaves the band at +400 W for a
-                               # few s (12.1 mK) and recovers, like the old tuning (10 W, r 0.1:
-                               # 12.4 mK); 3 W (r 0.1) runs away at +300 W
+      T_cw: 0.001              # K: only the unmeasured part (sensor offset of T_cw)
+      Q_gun: 0.2               # W: only the unmeasured gun heat (model error): the RF power is fed
+                               # forward. 5 -> 0.2 W: noise-scenario peak 1.6 -> 0.45 mK (0.49-0.57 over
+                               # seeds 1-4); 0.1 W is calmer still (0.40) but takes longer to absorb
+                               # an unmeasured heat change; 1 W: 0.87 mK
       Q_heater: 1.0            # W
       bias_T_1: 1.0e-5         # K: 1e-6 runs away in the mismatch scenario (offset absorbed too slowly)
       bias_T_2: 1.0e-5         # K

@@ -13,7 +13,9 @@ A controller is any object with ``reset(valve)`` (bumpless start from the applie
 """
 from __future__ import annotations
 
+import dataclasses
 import math
+
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -46,6 +48,8 @@ class Measurement:
     pump: float               # alpha_p applied
     p_for_W: float            # average forward power over [t_k-1, t_k)
     t_g_true: float           # noise-free T_g, for evaluation only
+    p_cav_W: float = float("nan")   # the LLRF's answer of this tick: cavity (probe) power
+                                    # P_for cos^2 psi over [t_k, t_k+1), W (NaN = not received)
 
 
 class Controller(Protocol):
@@ -169,6 +173,8 @@ def run_closed_loop(scenario: Scenario, controller: Controller, *, true_params: 
     for k in range(n):
         m = plant.measure()
         p_avg, _ = llrf.tick(m.t_s, m.t_g_true, m.setpoint)
+        # the controller also hears the LLRF's answer of this tick (topic forward_power)
+        m = dataclasses.replace(m, p_cav_W=llrf.cavity_power_W(p_avg, m.t_g_true, m.setpoint))
         cmd = controller.update(m)
         plant.advance(cmd, p_avg)
         meas.append(m)

@@ -39,11 +39,14 @@ class MpcConfig:
     valve_max: float = 1.0
     max_move_per_step: float | None = None  # |Delta alpha_v| limit per sample (None = none)
     feedforward_cold_water: bool = False    # measured T_cw as a known input
-    feedforward_forward_power: bool = False # measured P_for of the last tick as a known gun heat
+    feedforward_cavity_power: bool = False  # measured LLRF cavity power of the last tick as known
+                                            # gun heat (needs model_llrf = constant_power)
     disturbances: tuple[str, ...] = ()
     sensor_noise_K: float = 0.001           # std of each temperature sensor
     state_noise_K: float = 1.0e-5           # process-noise std per sample on model temperatures
     disturbance_noise: Mapping[str, float] = field(default_factory=dict)  # std per sample, unit of d
+    startup_average_samples: int = 0        # samples the valve is held at start while the sensors
+                                            # are averaged; the estimator is converged on the mean
     eps_abs: float = 1.0e-6
     eps_rel: float = 1.0e-6
     max_iter: int = 4000
@@ -66,12 +69,12 @@ def _bool(key: str, value: Any) -> bool:
     return value
 
 
-_VARIANT_KEYS = {"model_llrf", "model_delays", "feedforward_cold_water", "feedforward_forward_power", "disturbances", "prediction_horizon",
+_VARIANT_KEYS = {"model_llrf", "model_delays", "feedforward_cold_water", "feedforward_cavity_power", "disturbances", "prediction_horizon",
                  "control_horizon", "q_per_mK2", "r_per_permille2", "disturbance_noise", "state_noise_K",
-                 "sensor_noise_K"}
+                 "sensor_noise_K", "startup_average_samples"}
 _SECTION_KEYS = {"horizons": {"prediction", "control"}, "weights": {"q_per_mK2", "r_per_permille2"},
                  "constraints": {"valve_min", "valve_max", "max_move_per_step"},
-                 "estimator": {"sensor_noise_K", "state_noise_K", "disturbance_noise"},
+                 "estimator": {"sensor_noise_K", "state_noise_K", "disturbance_noise", "startup_average_samples"},
                  "solver": {"eps_abs", "eps_rel", "max_iter", "polishing"}, "variants": set(VARIANTS)}
 _TOP_KEYS = {"format", "variant", "sample_time_s", "horizons", "weights", "constraints", "estimator", "solver",
              "variants"}
@@ -110,7 +113,7 @@ def mpc_config_from_mapping(doc: Any, *, variant: str | None = None, where: str 
     for k in ("q_per_mK2", "r_per_permille2"):
         if k in w:
             merged[k] = w[k]
-    for k in ("sensor_noise_K", "state_noise_K", "disturbance_noise"):
+    for k in ("sensor_noise_K", "state_noise_K", "disturbance_noise", "startup_average_samples"):
         if k in e:
             merged[k] = e[k]
     variants = section("variants")
@@ -145,14 +148,24 @@ def mpc_config_from_mapping(doc: Any, *, variant: str | None = None, where: str 
         kw["model_delays"] = _bool(f"{vw}.model_delays", merged["model_delays"])
     if "feedforward_cold_water" in merged:
         kw["feedforward_cold_water"] = _bool(f"{vw}.feedforward_cold_water", merged["feedforward_cold_water"])
-    if "feedforward_forward_power" in merged:
-        kw["feedforward_forward_power"] = _bool(f"{vw}.feedforward_forward_power",
-                                                merged["feedforward_forward_power"])
+    if "feedforward_cavity_power" in merged:
+        kw["feedforward_cavity_power"] = _bool(f"{vw}.feedforward_cavity_power",
+                                               merged["feedforward_cavity_power"])
+        if kw["feedforward_cavity_power"] and kw.get("model_llrf", MpcConfig.model_llrf) != "constant_power":
+            raise ConfigError(f"{vw}.feedforward_cavity_power = true needs model_llrf = constant_power "
+                              f"(got {kw.get('model_llrf', MpcConfig.model_llrf)!r}): the measured cavity power "
+                              "already contains the LLRF's response to the detuning, the fit (40) would count "
+                              "it twice")
     if "disturbances" in merged:
         d = merged["disturbances"] or []
         if not isinstance(d, list) or any(x not in DISTURBANCE_NAMES for x in d) or len(set(d)) != len(d):
             raise ConfigError(f"{vw}.disturbances = {d!r}: expected a list of distinct names from {DISTURBANCE_NAMES}")
         kw["disturbances"] = tuple(d)
+    if "startup_average_samples" in merged:
+        n_avg = merged["startup_average_samples"]
+        if isinstance(n_avg, bool) or not isinstance(n_avg, int) or n_avg < 0:
+            raise ConfigError(f"{vw}.startup_average_samples = {n_avg!r}: expected an integer >= 0 (samples)")
+        kw["startup_average_samples"] = n_avg
     if "sensor_noise_K" in merged:
         kw["sensor_noise_K"] = _num(f"{where}.estimator.sensor_noise_K", merged["sensor_noise_K"], "K", positive=True)
     if "state_noise_K" in merged:

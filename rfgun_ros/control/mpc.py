@@ -166,6 +166,7 @@ class MpcInfo:
     disturbances: dict = field(default_factory=dict)   # name -> estimate (unit of DISTURBANCE_UNITS)
     predicted_t_g_degC: np.ndarray | None = None       # (Hp,) predicted T_g at k+1..k+Hp
     fallback: str = ""                # after a failed solve: "shifted_plan" or "hold" ("" = solved)
+    cavity_power_W: float = float("nan")   # the cavity power fed forward (last valid one), W
 
 
 class MpcController:
@@ -201,6 +202,7 @@ class MpcController:
         self.y_op = np.array(self.op.outputs)
         self.t_cw_op = float(self.op.inputs[4])
         self.t_sp_op = float(self.op.inputs[0])
+        self.p_cav_op = float(self.op.inputs[1])      # trim: tuned, cavity power = P_for,0
         self.qp = CondensedQp(
             self.aug.A, self.aug.B, self.aug.B_w, cz, config.prediction_horizon, config.control_horizon,
             config.q_per_mK2, config.r_per_permille2, config.valve_min - self.u_op, config.valve_max - self.u_op,
@@ -217,6 +219,8 @@ class MpcController:
         self.kf.reset()
         self._u = min(max(float(valve), self.config.valve_min), self.config.valve_max)
         self._first = True
+        self._avg: list[tuple[np.ndarray, np.ndarray]] = []   # start-up samples (y, w)
+        self._p_cav = math.nan                 # last valid cavity power received (W)
         self._t_next = -math.inf
         self._failures = 0
         self._plan: np.ndarray | None = None   # moves (permille) of the last solved plan
@@ -227,6 +231,13 @@ class MpcController:
         w = np.zeros(3)
         if self.config.feedforward_cold_water and math.isfinite(m.t_cw):
             w[0] = m.t_cw - self.t_cw_op
+        p_cav = getattr(m, "p_cav_W", math.nan)
+        if math.isfinite(p_cav):
+            self._p_cav = p_cav            # a tick without the LLRF's answer keeps the last one
+        if self.config.feedforward_cavity_power and math.isfinite(self._p_cav):
+            # eqs. (7), (19): the gun dissipates (R_L/R_sh) of the power the cavity takes; held
+            # over the horizon (the LLRF's amplitude loop holds it until its set point changes)
+            w[1] = self.params.coupling_ratio * (self._p_cav - self.p_cav_op)
         return w
 
     def update(self, m) -> float:
@@ -241,7 +252,21 @@ class MpcController:
         y = np.array([m.t_g, m.t_1, m.t_2, m.t_3, m.t_4]) - self.y_op
         w = self._exo(m)
         if self._first:
-            self._converge(y, u_prev - self.u_op, w)
+            # start-up: hold the applied valve for startup_average_samples while the sensors are
+            # averaged, then converge the estimator on the mean (a single noisy reading would be
+            # taken for a real offset by the slow disturbance states and corrected for minutes)
+            self._avg.append((y, w))
+            if len(self._avg) <= cfg.startup_average_samples:
+                self._u = u_prev
+                self.last_info = MpcInfo(t_s=m.t_s, status="startup_average", ok=True, valve=u_prev,
+                                         step_time_s=time.perf_counter() - t0)
+                return u_prev
+            with np.errstate(invalid="ignore"):
+                ys = np.array([a for a, _ in self._avg])
+                y0 = np.array([np.nanmean(c) if np.isfinite(c).any() else np.nan for c in ys.T])
+            w0 = np.mean([b for _, b in self._avg], axis=0)
+            self._converge(y0, u_prev - self.u_op, w0)
+            self._avg = []
             self._first = False
         x = self.kf.correct(y, w)
         ref_mK = (m.setpoint - self.t_sp_op) * MK if math.isfinite(m.setpoint) else 0.0
@@ -281,6 +306,7 @@ class MpcController:
         info.saturated = u <= cfg.valve_min + tol or u >= cfg.valve_max - tol
         n = self.model.n
         info.disturbances = {name: float(x[n + j]) for j, name in enumerate(self.aug.disturbances)}
+        info.cavity_power_W = self._p_cav
         info.step_time_s = time.perf_counter() - t0
         self.last_info = info
         return u

@@ -176,8 +176,8 @@ def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = 
 class MeasurementAssembler:
     """Collects the messages of one tick (same stamp) into a :class:`rfgun_ros.loop.Measurement`.
 
-    ``required``: sensor names of topics.SENSOR_NAMES plus 'setpoint' and 'actuators'. Missing
-    optional sensors are NaN. A stamp at or before the last completed one is a re-sent tick:
+    ``required``: sensor names of topics.SENSOR_NAMES plus 'setpoint' and 'actuators' (and
+    'llrf': the LLRF's answer of the tick, value ``p_cav``). Missing optional sensors are NaN. A stamp at or before the last completed one is a re-sent tick:
     :meth:`add` then returns ``("resent", t_ns)`` so the node can repeat its answer unchanged.
     """
 
@@ -220,7 +220,7 @@ class MeasurementAssembler:
         g = d.get
         return ("new", Measurement(t_ns * 1e-9, g("t_g", nan), g("t_1", nan), g("t_2", nan), g("t_3", nan),
                                    g("t_4", nan), g("t_cw", nan), g("setpoint", nan), g("valve_applied", nan),
-                                   g("heater", nan), g("pump", nan), nan, nan))
+                                   g("heater", nan), g("pump", nan), nan, nan, g("p_cav", nan)))
 
 
 class SensorGuard:

@@ -3,6 +3,10 @@
 Same topics as pid_controller: all sensors, set point and the applied actuators in, the valve
 command out (stamped with the measurement it answers). The math is
 rfgun_ros.control.mpc.MpcController (OSQP, built once, warm-started); this node only adapts it.
+With ``feedforward_cavity_power`` (variant offset_free_ff) it also hears the LLRF emulator's
+answer of each tick (/rfgun/llrf/forward_power, joint cavity_power: the power the cavity takes
+over [t_k, t_k+1)) and feeds it forward as known gun heat; a tick whose LLRF answer does not
+come within ``sensor_wait_s`` uses the last one received.
 It starts bumplessly from the applied valve, publishes its predicted T_g over the horizon on
 /rfgun/mpc/predicted_t_g and its health (solver status, solve time, iterations, saturation,
 estimated disturbances) on /diagnostics. A failed solve holds the applied valve and is
@@ -10,13 +14,17 @@ reported; it never raises out of the node.
 """
 from __future__ import annotations
 
+import math
+
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from rfgun_ros import topics
 from rfgun_ros.control.config import VARIANTS, load_mpc_config
 from rfgun_ros.control.mpc import MpcController
 from rfgun_ros.model.parameters import load_nominal, load_plant_params
-from rfgun_ros.nodes.common import ERROR, OK, WARN, ControllerNode, Param, nonneg, one_of, positive, run
+from rfgun_ros.nodes.common import (ERROR, OK, WARN, ControllerNode, MeasurementAssembler, Param, nonneg, one_of,
+                                   positive, run)
 from rfgun_ros.scenario import load_scenario
 
 
@@ -44,10 +52,21 @@ class MpcControllerNode(ControllerNode):
             self.model_params = load_scenario(self.p("scenario")).model_params()
         else:
             self.model_params = load_nominal()
+        if self.cfg.feedforward_cavity_power:
+            # the LLRF's answer of the tick completes the measurement (MeasurementAssembler key 'llrf')
+            self.asm = MeasurementAssembler(self.REQUIRED + ("llrf",))
+            self.create_subscription(JointState, topics.FORWARD_POWER, self._on_llrf,
+                                     topics.topic_qos(topics.FORWARD_POWER))
         self.pub_pred = self.create_publisher(Float64MultiArray, topics.MPC_PREDICTION,
                                               topics.topic_qos(topics.MPC_PREDICTION))
         self.get_logger().info(f"MPC variant {self.cfg.variant}: Hp {self.cfg.prediction_horizon}, "
                                f"Hu {self.cfg.control_horizon}, Ts {self.cfg.sample_time_s} s")
+
+    def _on_llrf(self, msg: JointState) -> None:
+        v = topics.joint_value(msg, topics.CAVITY_POWER_JOINT)
+        ok = v is not None and math.isfinite(v) and v >= 0.0
+        # a missing or invalid value completes the tick as NaN: the controller keeps the last one
+        self._feed(topics.stamp_to_ns(msg.header.stamp), "llrf", {"p_cav": float(v) if ok else math.nan})
 
     def make_controller(self):
         return MpcController(self.cfg, self.model_params, time_limit_s=self.p("solver_time_limit_s"))
@@ -69,6 +88,8 @@ class MpcControllerNode(ControllerNode):
                   "saturated": info.saturated, "failures": info.failures, "valve_command": f"{cmd:.6f}",
                   "variant": self.cfg.variant, "fallback": info.fallback}
         values.update({f"disturbance_{k}": f"{v:.6g}" for k, v in info.disturbances.items()})
+        if self.cfg.feedforward_cavity_power:
+            values["feedforward_cavity_power_W"] = f"{info.cavity_power_W:.1f}"
         self.publish_diagnostics(t_ns, level, "running" if level == OK else
                                  ("saturated" if info.ok else f"solver failed: {info.fallback.replace('_', ' ')}"),
                                  values)

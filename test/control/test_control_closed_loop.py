@@ -64,3 +64,86 @@ def test_control_ff_variant_is_calmer_on_sensor_noise(tmp_path):
     e_of, _ = _run(sc, "offset_free")
     rms = lambda e: float(np.sqrt(np.mean(e[60:] ** 2)))      # noqa: E731  (after the start-up)
     assert rms(e_ff) < rms(e_of) < 1.0
+
+
+def _scenario_file(tmp_path, name, body):
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(f"format: rfgun_ros/scenario/1\nname: {name}\ncontrol_period_s: 1.0\nseed: 5\n"
+                 f"llrf_model: amplitude_loop\n{body}", encoding="utf-8")
+    return load_scenario(p)
+
+
+def test_control_cavity_power_ff_settles_on_the_trim_valve_of_the_new_rf_power(tmp_path):
+    """Noise-free +1 kW RF step at 60 s: the ff variant ends at the nonlinear plant's own steady
+    state for P_for,0 + 1 kW (trim, an independent answer: valve, no offset) and its peak is a
+    fraction of offset_free's, which sees the step only through T_g."""
+    from rfgun_ros.model.plant import GunPlant
+    from rfgun_ros.model.trim import trim
+    sc = _scenario_file(tmp_path, "rf1k", "duration_s: 1500\nsensor_noise_std_K: 0.0\nforward_power_W:\n"
+                        "  - {type: constant, value: 30000.0}\n  - {type: step, time_s: 60, amplitude: 1000.0}\n")
+    ex = sc.inputs_at(1000.0)
+    op = trim(GunPlant(sc.true_params()), setpoint_degC=ex.setpoint_degC, forward_power_W=31000.0,
+              cold_water_degC=ex.cold_water_degC, pump_fraction=ex.pump_fraction,
+              heater_fraction=ex.heater_fraction)
+    ctrl = MpcController(load_mpc_config(variant="offset_free_ff"), sc.model_params())
+    assert ctrl.config.feedforward_cavity_power
+    lg = run_closed_loop(sc, ctrl)
+    e = (lg.t_g_true - lg.setpoint) * 1e3
+    tail = lg.t_s >= 1200.0
+    assert abs(np.mean(e[tail])) < 0.05
+    assert abs(np.mean(lg.valve[tail]) - op.valve) < 2e-5
+    assert ctrl.last_info.cavity_power_W == pytest.approx(31000.0, rel=1e-4)
+    e_of, _ = _run(sc, "offset_free")
+    assert np.abs(e).max() < 0.5 * e_of.max()
+    assert ctrl.last_info.failures == 0
+
+
+def test_control_cavity_power_maps_to_gun_heat_and_is_held_when_missing():
+    """w[1] = (R_L/R_sh)(P_cav - P_for,0) (eqs. (7), (19)); a tick without the LLRF's answer
+    keeps the last value; without feedforward the cavity power is ignored."""
+    import dataclasses
+    import math
+    from rfgun_ros.loop import Measurement
+    from rfgun_ros.model.parameters import load_nominal
+    p = load_nominal()
+    ctrl = MpcController(load_mpc_config(variant="offset_free_ff"), p)
+    m = Measurement(0.0, 61.35, 57.4, 57.4, 57.5, 53.4, p.cold_water_degC, p.setpoint_degC, 0.42, 0.1, 0.7,
+                    30000.0, 61.35, p_cav_W=ctrl.p_cav_op + 500.0)
+    w = ctrl._exo(m)
+    assert w[1] == pytest.approx(p.coupling_ratio * 500.0, rel=1e-12)
+    assert ctrl._exo(dataclasses.replace(m, p_cav_W=math.nan))[1] == pytest.approx(p.coupling_ratio * 500.0)
+    plain = MpcController(load_mpc_config(variant="offset_free"), p)
+    assert plain._exo(m)[1] == 0.0
+
+
+def test_control_startup_average_holds_then_converges_on_the_mean():
+    """startup_average_samples = N: the first N updates return the applied valve unchanged, the
+    (N+1)-th converges the estimator on the mean of the N + 1 readings (the same estimate as a
+    controller started on that mean with no averaging)."""
+    import dataclasses
+    from rfgun_ros.loop import Measurement
+    from rfgun_ros.model.parameters import load_nominal
+    p = load_nominal()
+    cfg = load_mpc_config(variant="offset_free_ff")
+    n = cfg.startup_average_samples
+    assert n >= 10
+    rng = np.random.default_rng(3)
+    base = dict(t_2=57.4, t_3=57.5, t_4=53.4, t_cw=p.cold_water_degC, setpoint=p.setpoint_degC, heater=0.1,
+                pump=0.7, p_for_W=30000.0, t_g_true=61.35, p_cav_W=30000.0)
+    ms = [Measurement(t_s=float(k), t_g=61.35 + 1e-3 * rng.standard_normal(), t_1=57.4 + 1e-3 * rng.standard_normal(),
+                      valve_applied=0.42 + 1e-4 * k, **base) for k in range(n + 1)]
+    ctrl = MpcController(cfg, p)
+    ctrl.reset(0.42)
+    for m in ms[:n]:
+        assert ctrl.update(m) == m.valve_applied
+        assert ctrl.last_info.status == "startup_average"
+    ctrl.update(ms[n])
+    assert ctrl.last_info.ok and ctrl.last_info.status != "startup_average"
+    mean = dataclasses.replace(ms[n], t_g=float(np.mean([m.t_g for m in ms])), t_1=float(np.mean([m.t_1 for m in ms])))
+    ref = MpcController(dataclasses.replace(cfg, startup_average_samples=0), p)
+    ref.reset(0.42)
+    ref._converge(np.array([mean.t_g, mean.t_1, mean.t_2, mean.t_3, mean.t_4]) - ref.y_op,
+                  ms[n].valve_applied - ref.u_op, ref._exo(mean))
+    ref._first = False
+    ref.update(ms[n])
+    np.testing.assert_allclose(ctrl.kf.x_post, ref.kf.x_post, rtol=1e-9, atol=1e-12)

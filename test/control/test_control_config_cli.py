@@ -64,3 +64,16 @@ def test_mpc_config_rejects_unknown_section_key(section, key):
     doc[section][key] = 1.0
     with pytest.raises(ConfigError, match=rf"mpc\.{section}: unknown key\(s\) \['{key}'\]"):
         mpc_config_from_mapping(doc)
+
+
+@pytest.mark.parametrize("over, needle", [
+    ({"model_llrf": "fit", "feedforward_cavity_power": True}, "needs model_llrf = constant_power"),
+    ({"startup_average_samples": -1}, "startup_average_samples = -1"),
+    ({"startup_average_samples": 2.5}, "startup_average_samples = 2.5"),
+    ({"feedforward_cavity_power": "yes"}, "feedforward_cavity_power = 'yes'"),
+])
+def test_feedforward_and_startup_keys_validated(over, needle):
+    d = yaml.safe_load(config_path("mpc.yaml").read_text(encoding="utf-8"))
+    d["variants"]["offset_free_ff"].update(over)
+    with pytest.raises(ConfigError, match=needle.replace("(", r"\(").replace(".", r"\.")):
+        mpc_config_from_mapping(d, variant="offset_free_ff")

@@ -190,7 +190,7 @@ def _meas(t=0.0, tg=61.35, valve=0.42, **kw):
 def test_control_failed_solve_holds_valve_and_reports():
     cfg = load_mpc_config(variant="offset_free")
     from dataclasses import replace
-    ctrl = MpcController(replace(cfg, max_iter=1), load_nominal())
+    ctrl = MpcController(replace(cfg, max_iter=1, startup_average_samples=0), load_nominal())
     ctrl.reset(0.42)
     u = ctrl.update(_meas(valve=0.4321, tg=61.36))
     info = ctrl.last_info

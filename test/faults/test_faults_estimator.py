@@ -137,7 +137,8 @@ def test_failed_solve_uses_shifted_plan_then_holds(monkeypatch):
 
 def test_solver_time_limit_counts_as_failure():
     sc = load_scenario("short")
-    ctrl = MpcController(load_mpc_config(variant="offset_free"), sc.model_params(), time_limit_s=1e-9)
+    ctrl = MpcController(dataclasses.replace(load_mpc_config(variant="offset_free"), startup_average_samples=0), sc.model_params(),
+                         time_limit_s=1e-9)
     from rfgun_ros.loop import PlantRunner
     plant = PlantRunner(sc)
     ctrl.reset(plant.valve_applied)

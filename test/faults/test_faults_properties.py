@@ -245,13 +245,17 @@ def mpc_node(rclpy_ctx):
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.data())
 def test_mpc_node_callbacks_never_crash_or_command_garbage(mpc_node, data):
-    """Arbitrary values on every input of the MPC node (all sensors, set point, actuators): no
-    exception, and every command it publishes is a finite valve position in [0, 1]."""
+    """Arbitrary values on every input of the MPC node (all sensors, set point, actuators, the
+    LLRF's answer fed forward): no exception, and every command it publishes is a finite valve
+    position in [0, 1]."""
     k = data.draw(st.integers(0, 30))
-    kind = data.draw(st.sampled_from(["t_g", "t_1", "t_2", "t_3", "t_4", "t_cw", "setpoint", "actuators"]))
-    if kind == "actuators":
-        nm = data.draw(st.lists(st.sampled_from(["cold_water_valve", "heater", "pump", "z"]), max_size=4))
-        mpc_node._on_act(_joint((k, 0), nm, data.draw(st.lists(values, min_size=len(nm), max_size=len(nm)))))
+    kind = data.draw(st.sampled_from(["t_g", "t_1", "t_2", "t_3", "t_4", "t_cw", "setpoint", "actuators", "llrf"]))
+    if kind in ("actuators", "llrf"):
+        names = ["cold_water_valve", "heater", "pump", "z"] if kind == "actuators" else \
+            ["forward_power", "cavity_power", "z"]
+        nm = data.draw(st.lists(st.sampled_from(names), max_size=4))
+        msg = _joint((k, 0), nm, data.draw(st.lists(values, min_size=len(nm), max_size=len(nm))))
+        (mpc_node._on_act if kind == "actuators" else mpc_node._on_llrf)(msg)
     else:
         mpc_node._on_temp(kind, _temperature((k, 0), data.draw(st.one_of(values, st.floats(40.0, 62.0)))))
     mpc_node._check_pending()
@@ -271,4 +275,6 @@ def test_llrf_and_mpc_fixtures_answer_a_valid_tick(llrf, mpc_node):
         mpc_node._on_temp(s, _temperature((1000, 0), v))
     mpc_node._on_act(_joint((1000, 0), ["cold_water_valve", "heater", "pump"], [0.4237, 0.1, 0.7]))
     mpc_node._check_pending()
+    assert len(mpc_node.published_cmds) == m0       # the shipped variant also waits for the LLRF
+    mpc_node._on_llrf(_joint((1000, 0), ["forward_power", "cavity_power"], [30000.0, 30000.0]))
     assert len(mpc_node.published_cmds) == m0 + 1
