@@ -202,7 +202,10 @@ def run_replay(args) -> int:
         from rfgun_ros.control.config import load_mpc_config
         from rfgun_ros.model.parameters import load_plant_params
         from rfgun_ros.scenario import load_scenario
-        load_mpc_config(args.tuning, variant=args.mpc_variant)
+        if load_mpc_config(args.tuning, variant=args.mpc_variant).feedforward_cavity_power \
+                and not info["topics"].get(topics.FORWARD_POWER, {}).get("count"):
+            raise BagError(f"bag {src}: no messages on {topics.FORWARD_POWER}, whose cavity power the MPC "
+                           "variant feeds forward (choose --mpc-variant offset_free for this bag)")
         if args.model_params:
             load_plant_params(args.model_params)
         scenario = str(load_scenario(args.scenario).source) if args.scenario else ""

@@ -65,7 +65,8 @@ def _write_loop_bag(path: Path, tmp: Path) -> Path:
             put(topics.SETPOINT, topics.temperature(t, m.setpoint, 0.0, "setpoint"), t)
             put(topics.TRUTH_T_G, topics.temperature(t, m.t_g_true, 0.0, "truth"), t)
             put(topics.ACTUATORS, topics.joint_state(t, topics.ACTUATOR_JOINTS, [m.valve_applied, m.heater, m.pump]), t)
-            put(topics.FORWARD_POWER, topics.joint_state(t, [topics.FORWARD_POWER_JOINT], [log.p_for_W[k]]), t)
+            put(topics.FORWARD_POWER, topics.joint_state(t, [topics.FORWARD_POWER_JOINT, topics.CAVITY_POWER_JOINT],
+                                                          [log.p_for_W[k], m.p_cav_W]), t)
             put(topics.VALVE_COMMAND, topics.joint_state(t, [topics.VALVE_JOINT], [log.valve[k]]), t)
     return path
 
@@ -79,13 +80,16 @@ def loop_bag(tmp_path_factory):
 
 def _measurements_from_bag(bag: Path) -> list[Measurement]:
     """Independent of the nodes: group the bag's messages by stamp; a tick needs every topic the
-    MPC needs. Unmeasured fields (P_for, true T_g) are NaN, as on the controller's topics."""
+    MPC needs (the shipped variant also the LLRF's cavity power). Unmeasured fields (P_for, true
+    T_g) are NaN, as on the controller's topics."""
     by: dict[int, dict[str, float]] = {}
     names = {v: k for k, v in topics.SENSOR_TOPICS.items()}
-    for topic, _type, _t, msg in read_messages(str(bag), topics=list(REQUIRED_TOPICS["mpc"])):
+    for topic, _type, _t, msg in read_messages(str(bag), topics=[*REQUIRED_TOPICS["mpc"], topics.FORWARD_POWER]):
         k = topics.stamp_to_ns(msg.header.stamp)
         d = by.setdefault(k, {})
-        if topic == topics.ACTUATORS:
+        if topic == topics.FORWARD_POWER:
+            d["p_cav"] = topics.joint_value(msg, topics.CAVITY_POWER_JOINT)
+        elif topic == topics.ACTUATORS:
             d.update(valve=topics.joint_value(msg, "cold_water_valve"), heater=topics.joint_value(msg, "heater"),
                      pump=topics.joint_value(msg, "pump"))
         elif topic == topics.SETPOINT:
@@ -94,7 +98,8 @@ def _measurements_from_bag(bag: Path) -> list[Measurement]:
             d[names[topic]] = msg.temperature
     nan = math.nan
     return [Measurement(k * 1e-9, d["t_g"], d["t_1"], d["t_2"], d["t_3"], d["t_4"], d["t_cw"], d["setpoint"],
-                        d["valve"], d["heater"], d["pump"], nan, nan) for k, d in sorted(by.items()) if len(d) == 10]
+                        d["valve"], d["heater"], d["pump"], nan, nan, d["p_cav"])
+            for k, d in sorted(by.items()) if len(d) == 11]
 
 
 @pytest.mark.integration
@@ -112,7 +117,7 @@ def test_shadow_mpc_equals_in_process_mpc_and_records_the_replay(tmp_path, loop_
 
     # in-process reference: the same controller on the same measurements
     meas = _measurements_from_bag(loop_bag)
-    assert len(meas) == N_TICKS
+    assert len(meas) == N_TICKS and all(math.isfinite(m.p_cav_W) for m in meas)
     mpc = MpcController(load_mpc_config(None), load_nominal())
     mpc.reset(meas[0].valve_applied)
     ref = np.array([mpc.update(m) for m in meas])

@@ -124,55 +124,72 @@ def rf_heating_rate_mK_s(sc: Scenario) -> float:
     return p.coupling_ratio * dp / p.gun_heat_capacity_J_K * 1e3
 
 
-LIMITS = """## What limits the goal (read with the table)
+LIMITS = """## How the best MPC gets there, and what limits it (read with the table)
 
-- **RF step** (`rf_step`): no MPC variant measures the RF power change; it is seen only through
-  T_g, which rises at {rate:.1f} mK/s from the first RF pulse of the step (the amplitude loop holds
-  |V_cav|, so P_diss steps with the nominal power): a few mK pass before the 1 mK-noisy reading
-  shows the step, whatever the controller. The MPC's Q_gun disturbance then needs a few samples
-  to pick it up; the PID's peak here is hardly above its own noise-only peak (`noise` row), its
-  fast derivative action pays off on this step. Feeding the measured forward power forward does
-  **not** help with the physical LLRF: the amplitude loop adds P_for,0 tan^2(psi) to P_for for
-  any detuning (20 W at 1 mK, 500 W at 5 mK), so P_for is a strong function of the true T_g;
-  removing that needs T_g to ~0.1 mK. Tried (2026-12-13, rf_step, cw_step, noise) with tan psi
-  from the measured and from the estimated T_g: the loop ran away into the cold-side fold under
-  1 mK sensor noise every time; even with the true T_g it ran away after the RF step (the
-  tick-average P_for and the end-of-tick T_g disagree by hundreds of W while T_g moves at mK/s).
-  Without sensor noise the feedforward halves the rf_step peak. A usable feedforward signal
-  would be the LLRF's nominal power / flattop setting, which the node graph does not publish.
-- **Noise floor** (`noise`, `cw_drift`): the estimator must be fast enough for the RF step
-  (Q_gun noise >= 5 W per sample, config/mpc.yaml), and that turns the 1 mK sensor noise into
-  T_g ripple; the `paper` variant has no disturbance model, so in a noise-only run it is the
-  calmest possible controller (its peak is its start-up transient at t < 15 s) -- half of it is out of reach
-  for any estimator that also rejects steps. In `cw_drift` (no step, a slow drift) the peak is
-  that noise floor too.
-- **PID baseline**: config/pid.yaml (grid search, noise RMS <= 1 mK). It moves the valve 4-5x as
+- **Measured disturbances fed forward** (`offset_free_ff`): the cold-water temperature T_cw
+  (Fig. 3) and the LLRF's cavity power of the tick (the probe power P_for cos^2 psi of its answer,
+  topic `/rfgun/llrf/forward_power`). With the physical amplitude loop the LLRF holds |V_cav|, so
+  the gun's RF heat (R_L/R_sh) P_cav is a measured input; the controller's model then needs no
+  LLRF model (`model_llrf: constant_power`), and its disturbance states only have to absorb the
+  unmeasured rest (model error), so they can be slow (Q_gun 0.2 W per sample instead of 5-10 W):
+  the 1 mK sensor noise hardly reaches the valve (valve travel 1/14 of the PID's).
+- **RF step** (`rf_step`): T_g rises at {rate:.1f} mK/s from the first RF pulse of the step. The
+  feedforward moves the valve in the same tick, but the cooling acts through the valve lag (3 s)
+  and the pipe water, so about 2 mK pass before the heat balance is restored: that is the floor of
+  any controller that does not know the step in advance. Without the cavity power (`offset_free`)
+  the step is seen only through the noisy T_g (9.5 mK peak). Feeding the *forward* power forward
+  does not work with the physical LLRF (tried 2026-12-13): the amplitude loop adds
+  P_for,0 tan^2(psi) to P_for for any detuning (20 W at 1 mK, 500 W at 5 mK), so P_for is a strong
+  function of T_g itself and the loop ran away under 1 mK sensor noise; the cavity power is not.
+  Robustness (same tuning, in-process, 2026-12-13): +-1 kW steps peak at 7.2 / 7.4 mK (PID 21.6 /
+  29.5 mK; `offset_free` 28 mK and runs away at -1 kW), +3 kW at 21.7 mK (PID 37.7 mK).
+- **Start-up**: the offset-free variants hold the applied valve for 30 s and converge their
+  estimator on the mean reading (`startup_average_samples`); converged on one noisy reading the
+  slow disturbance states took the noise for a real offset and moved the gun by ~0.9 mK for
+  minutes.
+- **Noise floor and the `paper` variant** (`noise`): the `paper` variant has no disturbance model,
+  so when nothing disturbs the plant it is the calmest possible controller; its noise-run peak
+  (1.2 mK) is its start-up transient (t < 15 s, started on one reading as in the paper). Given the
+  same start-up averaging it would peak at 0.14 mK (RMS 0.05 mK), and the best MPC's 0.45 mK would
+  be 3x it: the goal's "half of the paper's peak" holds in `noise` only against the paper's
+  start-up. In every scenario with a disturbance the `paper` variant leaves an offset of 14-40 mK.
+- **PID baseline**: config/pid.yaml (grid search, noise RMS <= 1 mK). It moves the valve ~14x as
   much as the best MPC (last column of the goal check). Its valve travel is not unrealistic for
   a valve with T_v = 3 s (~1 % of stroke per second), so the table keeps it. At the MPC's valve
   travel the PID cannot hold the band: with the noise run's travel limited to 8 full strokes per
-  hour (the offset-free MPCs: 6.8-7.6), the best PID of the grid (K_p 1.5/K, T_i 80 s, T_d 0)
-  peaks at 18.9 mK after the cold-water step and the others leave the band or run away
+  hour, the best PID of the grid (K_p 1.5/K, T_i 80 s, T_d 0) peaks at 18.9 mK after the
+  cold-water step and the others leave the band or run away
   (2026-12-13, `python -m rfgun_ros.control.tuning --max-noise-travel 8`, see config/pid.yaml).
 """
 
 
 def plot_scenario(results: list[RunResult], scenario: str, path: Path) -> None:
+    """Like the paper's Fig. 16: T_g - T_g,SP (true T_g, mK) of every controller over the whole
+    run (top) and zoomed on the first disturbance (bottom: -60 s .. +600 s, +-12 mK; without a
+    disturbance the first 10 min)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(9, 4.2))
-    for r in results:
-        if r.scenario != scenario:
-            continue
+    runs = [r for r in results if r.scenario == scenario]
+    times = disturbance_times(load_scenario(scenario)) if runs else []
+    t0 = (times[0] - 60.0) if times else 0.0
+    fig, (ax, az) = plt.subplots(2, 1, figsize=(9, 6.4), gridspec_kw={"height_ratios": [1.2, 1]})
+    for r in runs:
         e = (r.log.t_g_true - r.log.setpoint) * 1e3
         ax.plot(r.log.t_s / 60.0, np.clip(e, -60, 60), lw=0.8, label=r.controller)
-    ax.axhspan(-BAND_mK, BAND_mK, color="0.9", zorder=0)
+        win = (r.log.t_s >= t0) & (r.log.t_s <= t0 + 660.0)
+        az.plot(r.log.t_s[win], e[win], lw=0.9, label=r.controller)
+    for a in (ax, az):
+        a.axhspan(-BAND_mK, BAND_mK, color="0.9", zorder=0)
+        a.grid(alpha=0.3)
     ax.set_xlabel("time / min")
-    ax.set_ylabel("T_g - T_g,SP / mK (clipped at +-60)")
+    ax.set_ylabel("T_g - T_g,SP / mK\n(clipped at +-60)")
     ax.set_title(f"{scenario}: gun temperature deviation (true T_g), cf. Fig. 16")
     ax.legend(loc="upper right", fontsize=8)
-    ax.grid(alpha=0.3)
+    az.set_ylim(-12, 12)
+    az.set_xlabel("time / s" + (" (zoom on the first disturbance)" if times else " (zoom on the start)"))
+    az.set_ylabel("T_g - T_g,SP / mK")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

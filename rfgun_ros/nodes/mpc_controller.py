@@ -55,8 +55,9 @@ class MpcControllerNode(ControllerNode):
         if self.cfg.feedforward_cavity_power:
             # the LLRF's answer of the tick completes the measurement (MeasurementAssembler key 'llrf')
             self.asm = MeasurementAssembler(self.REQUIRED + ("llrf",))
-            self.create_subscription(JointState, topics.FORWARD_POWER, self._on_llrf,
-                                     topics.topic_qos(topics.FORWARD_POWER))
+        # subscribed in every variant (the documented graph); only offset_free_ff waits for it
+        self.create_subscription(JointState, topics.FORWARD_POWER, self._on_llrf,
+                                 topics.topic_qos(topics.FORWARD_POWER))
         self.pub_pred = self.create_publisher(Float64MultiArray, topics.MPC_PREDICTION,
                                               topics.topic_qos(topics.MPC_PREDICTION))
         self.get_logger().info(f"MPC variant {self.cfg.variant}: Hp {self.cfg.prediction_horizon}, "

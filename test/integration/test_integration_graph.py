@@ -230,3 +230,40 @@ def test_mpc_offset_free_vs_paper_on_topics(tmp_path, ros_env):
         offsets[variant] = abs(float(np.mean(s.t_g_true[tail] - s.setpoint[tail])))
     assert offsets["offset_free"] < 0.5e-3, offsets
     assert offsets["paper"] > 2e-3, offsets
+
+
+def test_mpc_ff_on_topics_equals_in_process_loop(tmp_path, ros_env):
+    """Topic level, shipped MPC variant (offset_free_ff: T_cw and the LLRF's cavity power fed
+    forward): with a cold-water step and an RF step the recorded true T_g and valve commands equal
+    the in-process loop exactly, i.e. the controller received the LLRF's answer of every tick
+    before it answered (the in-process loop hands it over in the same tick), and the diagnostics
+    report the cavity power it fed forward after the step."""
+    from rfgun_ros.control.config import load_mpc_config
+    from rfgun_ros.control.mpc import MpcController
+    doc = {"format": "rfgun_ros/scenario/1", "name": "mpc_ff", "duration_s": 300, "seed": 4,
+           "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
+           "cold_water_degC": [{"type": "constant", "value": 40.0},
+                               {"type": "step", "time_s": 60, "amplitude": 0.3}],
+           "forward_power_W": [{"type": "constant", "value": 30000.0},
+                               {"type": "step", "time_s": 150, "amplitude": 500.0}]}
+    scn = tmp_path / "mpc_ff.yaml"
+    scn.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    run = tmp_path / "ff"
+    cmd = [sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", "mpc",
+           "--mpc-variant", "offset_free_ff", "--run-dir", str(run), "--no-plot"]
+    res = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=SIM_TIMEOUT_S)
+    assert res.returncode == 0, res.stderr
+    sc = load_scenario(scn)
+    cfg = load_mpc_config(variant="offset_free_ff")
+    assert cfg.feedforward_cavity_power
+    ref = run_closed_loop(sc, MpcController(cfg, sc.model_params()))
+    s = read_run(run / "run.mcap")
+    np.testing.assert_array_equal(s.valve_command, ref.valve)
+    np.testing.assert_array_equal(s.t_g_true, ref.t_g_true)
+    assert np.max(np.abs(s.t_g_true - s.setpoint)) < 5e-3
+    fed = [float(v["feedforward_cavity_power_W"])
+           for _topic, _type, t_ns, msg in read_messages(str(run / "run.mcap"), topics=[topics.DIAGNOSTICS])
+           for st in msg.status if st.name == "rfgun/mpc_controller"
+           for v in [{kv.key: kv.value for kv in st.values}]
+           if "feedforward_cavity_power_W" in v and t_ns > 200e9]
+    assert fed and all(abs(p - 30500.0) < 50.0 for p in fed), fed
