@@ -37,6 +37,12 @@ estimator:
     Q_heater: 5.0              # W: heater power error; slow
     bias_T_1: 1.0e-5           # K: sensor offsets drift slowly (absorb steady model mismatch)
     bias_T_2: 1.0e-5           # K
+  residual_window_samples: 30  # model-residual monitor (rfgun_ros.control.residual): mean NIS of the
+                               # Kalman innovations over 30 samples; white innovations: mean 1, std 0.12
+  residual_nis_threshold: 3.0  # alarm above 3 (1 = as modelled). The five results scenarios (10 %
+                               # mismatch, steps, drift) peak at 1.45; a stuck valve whose readback
+                               # follows the command reaches > 100 within 10 s of a +0.5 K cold-water
+                               # step (2026-12-13, in-process, offset_free_ff)
 solver:
   eps_abs: 1.0e-6              # OSQP tolerances in the scaled units (mK, permille): 1e-6 is far
   eps_rel: 1.0e-6              # below anything physical, still ~10-30 iterations warm-started

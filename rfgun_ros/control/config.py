@@ -45,6 +45,8 @@ class MpcConfig:
     sensor_noise_K: float = 0.001           # std of each temperature sensor
     state_noise_K: float = 1.0e-5           # process-noise std per sample on model temperatures
     disturbance_noise: Mapping[str, float] = field(default_factory=dict)  # std per sample, unit of d
+    residual_window_samples: int = 30       # model-residual monitor: window of the mean NIS, samples
+    residual_nis_threshold: float = 3.0     # alarm when the windowed mean NIS exceeds this (1 = as modelled)
     startup_average_samples: int = 0        # samples the valve is held at start while the sensors
                                             # are averaged; the estimator is converged on the mean
     eps_abs: float = 1.0e-6
@@ -74,7 +76,8 @@ _VARIANT_KEYS = {"model_llrf", "model_delays", "feedforward_cold_water", "feedfo
                  "sensor_noise_K", "startup_average_samples"}
 _SECTION_KEYS = {"horizons": {"prediction", "control"}, "weights": {"q_per_mK2", "r_per_permille2"},
                  "constraints": {"valve_min", "valve_max", "max_move_per_step"},
-                 "estimator": {"sensor_noise_K", "state_noise_K", "disturbance_noise", "startup_average_samples"},
+                 "estimator": {"sensor_noise_K", "state_noise_K", "disturbance_noise", "startup_average_samples",
+                               "residual_window_samples", "residual_nis_threshold"},
                  "solver": {"eps_abs", "eps_rel", "max_iter", "polishing"}, "variants": set(VARIANTS)}
 _TOP_KEYS = {"format", "variant", "sample_time_s", "horizons", "weights", "constraints", "estimator", "solver",
              "variants"}
@@ -113,7 +116,8 @@ def mpc_config_from_mapping(doc: Any, *, variant: str | None = None, where: str 
     for k in ("q_per_mK2", "r_per_permille2"):
         if k in w:
             merged[k] = w[k]
-    for k in ("sensor_noise_K", "state_noise_K", "disturbance_noise", "startup_average_samples"):
+    for k in ("sensor_noise_K", "state_noise_K", "disturbance_noise", "startup_average_samples",
+              "residual_window_samples", "residual_nis_threshold"):
         if k in e:
             merged[k] = e[k]
     variants = section("variants")
@@ -161,6 +165,12 @@ def mpc_config_from_mapping(doc: Any, *, variant: str | None = None, where: str 
         if not isinstance(d, list) or any(x not in DISTURBANCE_NAMES for x in d) or len(set(d)) != len(d):
             raise ConfigError(f"{vw}.disturbances = {d!r}: expected a list of distinct names from {DISTURBANCE_NAMES}")
         kw["disturbances"] = tuple(d)
+    if "residual_window_samples" in merged:
+        kw["residual_window_samples"] = int(_num(f"{where}.estimator.residual_window_samples",
+                                                 merged["residual_window_samples"], "samples", integer=True))
+    if "residual_nis_threshold" in merged:
+        kw["residual_nis_threshold"] = _num(f"{where}.estimator.residual_nis_threshold",
+                                            merged["residual_nis_threshold"], "1 (mean NIS, 1 = as modelled)", lo=1.0001)
     if "startup_average_samples" in merged:
         n_avg = merged["startup_average_samples"]
         if isinstance(n_avg, bool) or not isinstance(n_avg, int) or n_avg < 0:

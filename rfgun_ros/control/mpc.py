@@ -44,6 +44,7 @@ from rfgun_ros.control.config import MpcConfig
 from rfgun_ros.control.discretize import DiscreteModel, discretize
 from rfgun_ros.control.linearize import I_LLRF, I_TG, I_VF, linearize
 from rfgun_ros.control.observer import DISTURBANCE_UNITS, AugmentedModel, KalmanFilter, augment
+from rfgun_ros.control.residual import InnovationMonitor
 from rfgun_ros.model.parameters import PlantParams
 from rfgun_ros.model.trim import OperatingPoint
 
@@ -167,6 +168,8 @@ class MpcInfo:
     predicted_t_g_degC: np.ndarray | None = None       # (Hp,) predicted T_g at k+1..k+Hp
     fallback: str = ""                # after a failed solve: "shifted_plan" or "hold" ("" = solved)
     cavity_power_W: float = float("nan")   # the cavity power fed forward (last valid one), W
+    residual_nis: float = float("nan")     # windowed mean normalized innovation squared (1 = as modelled)
+    residual_alarm: bool = False           # the plant does not respond as the model predicts
 
 
 class MpcController:
@@ -196,6 +199,8 @@ class MpcController:
         for j, name in enumerate(dist):
             qd[n + j] = config.disturbance_noise[name] ** 2
         self.kf = KalmanFilter(self.aug, qd, np.full(5, config.sensor_noise_K ** 2))
+        self.monitor = InnovationMonitor(self.kf.innovation_covariance, config.residual_window_samples,
+                                         config.residual_nis_threshold)
         cz = np.zeros(self.aug.n)
         cz[I_TG] = 1.0                                          # Q(i) = diag(q, 0, ...), eq. (48)
         self.u_op = float(self.op.valve)
@@ -217,6 +222,7 @@ class MpcController:
         """Bumpless start from the applied ``valve``; the estimator starts at the operating point
         and is converged on the first measurement (see :meth:`update`)."""
         self.kf.reset()
+        self.monitor.reset()
         self._u = min(max(float(valve), self.config.valve_min), self.config.valve_max)
         self._first = True
         self._avg: list[tuple[np.ndarray, np.ndarray]] = []   # start-up samples (y, w)
@@ -269,6 +275,7 @@ class MpcController:
             self._avg = []
             self._first = False
         x = self.kf.correct(y, w)
+        self.monitor.update(self.kf.innovation)
         ref_mK = (m.setpoint - self.t_sp_op) * MK if math.isfinite(m.setpoint) else 0.0
         info = MpcInfo(t_s=m.t_s, failures=self._failures)
         u_dev = u_prev - self.u_op
@@ -307,6 +314,7 @@ class MpcController:
         n = self.model.n
         info.disturbances = {name: float(x[n + j]) for j, name in enumerate(self.aug.disturbances)}
         info.cavity_power_W = self._p_cav
+        info.residual_nis, info.residual_alarm = self.monitor.mean, self.monitor.alarm
         info.step_time_s = time.perf_counter() - t0
         self.last_info = info
         return u

@@ -137,6 +137,7 @@ class KalmanFilter:
             raise ModelError(f"Kalman filter is not stable: spectral radius {self.spectral_radius:.6f}")
         self.x_prior = np.zeros(model.n)
         self.x_post = np.zeros(model.n)
+        self.innovation = np.full(5, np.nan)
 
     def reset(self, x0=None) -> None:
         self.x_prior = np.zeros(self.model.n) if x0 is None else np.asarray(x0, float).copy()
@@ -163,14 +164,20 @@ class KalmanFilter:
         m = self.model
         y = np.asarray(y, float)
         ok = np.isfinite(y)
+        self.innovation = y - m.C @ self.x_prior - m.D_w @ w     # (5,) K, NaN where missing
         if ok.all():
-            self.x_post = self.x_prior + self.L @ (y - m.C @ self.x_prior - m.D_w @ w)
+            self.x_post = self.x_prior + self.L @ self.innovation
         elif ok.any():
-            innov = (y - m.C @ self.x_prior - m.D_w @ w)[ok]
-            self.x_post = self.x_prior + self.gain_for(ok) @ innov
+            self.x_post = self.x_prior + self.gain_for(ok) @ self.innovation[ok]
         else:
             self.x_post = self.x_prior.copy()
         return self.x_post
+
+    @property
+    def innovation_covariance(self) -> np.ndarray:
+        """(5, 5) K^2: the stationary innovation covariance ``C P C^T + R`` of a correct model."""
+        c = self.model.C
+        return c @ self.P_prior @ c.T + self.R
 
     def predict(self, u: float, w) -> np.ndarray:
         """Time update with the applied input deviation ``u`` and known exogenous ``w`` (3,)."""

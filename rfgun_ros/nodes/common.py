@@ -505,8 +505,12 @@ class ControllerNode(ParamNode):
     def after_update(self, t_ns: int, m, cmd: float) -> None:
         """Hook for diagnostics and extra topics."""
 
+    def extra_stats(self) -> dict:
+        """Hook: more entries for the stats file."""
+        return {}
+
     def shutdown_hook(self) -> None:
-        self.write_stats(self.p("stats_file"), {"ticks": self.ticks, "held_ticks": self.held_ticks,
+        self.write_stats(self.p("stats_file"), {**self.extra_stats(), "ticks": self.ticks, "held_ticks": self.held_ticks,
                                                 "sensor_faults": {k: v for k, v in self.guard.counts.items() if v},
                                                 "sensor_unconnected_ticks": {k: v for k, v in
                                                                              self.guard.unconnected.items() if v},

@@ -58,6 +58,10 @@ class MpcControllerNode(ControllerNode):
         # subscribed in every variant (the documented graph); only offset_free_ff waits for it
         self.create_subscription(JointState, topics.FORWARD_POWER, self._on_llrf,
                                  topics.topic_qos(topics.FORWARD_POWER))
+        self.residual_alarm = False
+        self.residual_alarm_ticks = 0
+        self.residual_first_alarm_s: float | None = None
+        self.next_residual_diag_ns = 0
         self.pub_pred = self.create_publisher(Float64MultiArray, topics.MPC_PREDICTION,
                                               topics.topic_qos(topics.MPC_PREDICTION))
         self.get_logger().info(f"MPC variant {self.cfg.variant}: Hp {self.cfg.prediction_horizon}, "
@@ -74,6 +78,7 @@ class MpcControllerNode(ControllerNode):
 
     def after_update(self, t_ns, m, cmd) -> None:
         info = self.controller.last_info
+        self._check_residual(t_ns, m, info)
         if info.predicted_t_g_degC is not None:
             msg = Float64MultiArray()
             msg.layout.dim = [MultiArrayDimension(label=f"t_g_degC@t_ns={t_ns}", size=len(info.predicted_t_g_degC),
@@ -94,6 +99,39 @@ class MpcControllerNode(ControllerNode):
         self.publish_diagnostics(t_ns, level, "running" if level == OK else
                                  ("saturated" if info.ok else f"solver failed: {info.fallback.replace('_', ' ')}"),
                                  values)
+
+
+    def _check_residual(self, t_ns: int, m, info) -> None:
+        """Model residual (rfgun_ros.control.residual): WARN on ``rfgun/mpc_controller/model`` while
+        the windowed mean NIS of the Kalman innovations exceeds its threshold -- the plant does not
+        respond to the valve as modelled (e.g. a stuck valve whose readback follows the command)."""
+        if info.residual_alarm:
+            self.residual_alarm_ticks += 1
+            if self.residual_first_alarm_s is None:
+                self.residual_first_alarm_s = m.t_s
+        if info.residual_alarm == self.residual_alarm and t_ns < self.next_residual_diag_ns:
+            return
+        self.next_residual_diag_ns = t_ns + topics.seconds_to_ns(self.p("diagnostics_period_s"))
+        cfg = self.cfg
+        if info.residual_alarm != self.residual_alarm:
+            text = (f"t = {m.t_s:.1f} s: model residual high: mean NIS {info.residual_nis:.1f} over "
+                    f"{cfg.residual_window_samples} samples (threshold {cfg.residual_nis_threshold}); the plant "
+                    "does not respond as modelled (valve stuck? sensor drifting?)" if info.residual_alarm
+                    else f"t = {m.t_s:.1f} s: model residual normal again (mean NIS {info.residual_nis:.2f})")
+            if info.residual_alarm:     # (rclpy: one severity per logging call site)
+                self.get_logger().warning(text)
+            else:
+                self.get_logger().info(text)
+        self.residual_alarm = info.residual_alarm
+        self.publish_diagnostics(t_ns, WARN if info.residual_alarm else OK,
+                                 "model residual high: plant not responding as modelled" if info.residual_alarm
+                                 else "model residual normal",
+                                 {"mean_nis": f"{info.residual_nis:.3f}", "threshold": cfg.residual_nis_threshold,
+                                  "window_samples": cfg.residual_window_samples,
+                                  "alarm_ticks": self.residual_alarm_ticks}, part="model")
+
+    def extra_stats(self) -> dict:
+        return {"residual_alarm_ticks": self.residual_alarm_ticks, "residual_first_alarm_s": self.residual_first_alarm_s}
 
 
 def main(args=None) -> int:

@@ -75,29 +75,33 @@ def _faults_spec(v) -> str | None:
     return None
 
 
-def parse_valve_faults(text: str) -> list[tuple[float, float]]:
-    """``"stuck:100:130; stuck:500:510"`` -> [(start_s, end_s)]: the valve does not move (keeps the
-    position it had at start_s) for start_s <= t < end_s. Raises ConfigError naming the entry."""
+def parse_valve_faults(text: str) -> list[tuple[float, float, bool]]:
+    """``"stuck:100:130; stuck_hidden:500:510"`` -> [(start_s, end_s, hidden)]: the valve does not
+    move (keeps the position it had at start_s) for start_s <= t < end_s. ``stuck``: the readback
+    reports the stuck position; ``stuck_hidden``: the readback reports the command as if the valve
+    followed (a position sensor on the drive side), so only the model residual shows the fault.
+    Raises ConfigError naming the entry."""
     out = []
     for item in (x.strip() for x in text.split(";")):
         if not item:
             continue
         parts = [x.strip() for x in item.split(":")]
-        if len(parts) != 3 or parts[0] != "stuck":
-            raise ConfigError(f"valve_faults entry {item!r}: expected stuck:start_s:end_s")
+        if len(parts) != 3 or parts[0] not in ("stuck", "stuck_hidden"):
+            raise ConfigError(f"valve_faults entry {item!r}: expected stuck:start_s:end_s or "
+                              "stuck_hidden:start_s:end_s")
         try:
             t0, t1 = float(parts[1]), float(parts[2])
         except ValueError:
             raise ConfigError(f"valve_faults entry {item!r}: start_s/end_s must be numbers in s") from None
         if not (math.isfinite(t0) and math.isfinite(t1) and 0 <= t0 < t1):
             raise ConfigError(f"valve_faults entry {item!r}: expected 0 <= start_s < end_s (s)")
-        out.append((t0, t1))
+        out.append((t0, t1, parts[0] == "stuck_hidden"))
     return out
 
 
 def _valve_faults_spec(v) -> str | None:
     if not isinstance(v, str):
-        return "expected a string stuck:start_s:end_s[;...]"
+        return "expected a string stuck|stuck_hidden:start_s:end_s[;...]"
     try:
         parse_valve_faults(v)
     except ConfigError as exc:
@@ -146,7 +150,8 @@ class PlantSim(ParamNode):
         "sensor_faults": Param("", "injected sensor faults 'sensor:kind:start_s:end_s;...', kind in "
                                + "|".join(SENSOR_FAULT_KINDS) + " (plant s; tests and drills)", _faults_spec,
                                read_only=True),
-        "valve_faults": Param("", "injected valve faults 'stuck:start_s:end_s;...': the valve keeps its position "
+        "valve_faults": Param("", "injected valve faults 'stuck:start_s:end_s;...' (stuck_hidden: the readback "
+                              "shows the command): the valve keeps its position "
                               "(plant s; tests and drills)", _valve_faults_spec, read_only=True),
     }
 
@@ -186,6 +191,7 @@ class PlantSim(ParamNode):
         self.faults = parse_sensor_faults(self.p("sensor_faults"))
         self.valve_faults = parse_valve_faults(self.p("valve_faults"))
         self.stuck_at: float | None = None
+        self.reported_valve: float | None = None   # stuck_hidden: the readback shown instead
         self.frozen_value: dict[str, float] = {}
         self.answered = {"valve_command": False, "forward_power": False}
         self.lost = {"valve_command": False, "forward_power": False}
@@ -372,8 +378,8 @@ class PlantSim(ParamNode):
                 self.publish(self.pub_sensor[s], topics.temperature(t_ns, v, var, s))
         self.publish(self.pub_sp, topics.temperature(t_ns, m.setpoint, 0.0, "setpoint"))
         self.publish(self.pub_truth, topics.temperature(t_ns, m.t_g_true, 0.0, "t_g_true"))
-        self.publish(self.pub_act, topics.joint_state(t_ns, topics.ACTUATOR_JOINTS,
-                                                      (m.valve_applied, m.heater, m.pump)))
+        shown = m.valve_applied if self.reported_valve is None else self.reported_valve
+        self.publish(self.pub_act, topics.joint_state(t_ns, topics.ACTUATOR_JOINTS, (shown, m.heater, m.pump)))
 
     def _publish_tick(self) -> None:
         m = self.runner.measure()
@@ -489,11 +495,14 @@ class PlantSim(ParamNode):
             self._event(f"valve_{state}", f"{valve:.6f}")
             self.valve_state = state
             self.next_diag_ns = 0
-        stuck = any(t0 <= t_s < t1 for t0, t1 in self.valve_faults)
+        stuck = [hidden for t0, t1, hidden in self.valve_faults if t0 <= t_s < t1]
+        self.reported_valve = None
         if stuck:
             if self.stuck_at is None:
                 self.stuck_at = self.last_valve
-                self._event("valve_stuck", f"{self.stuck_at:.6f}")
+                self._event("valve_stuck_hidden" if stuck[0] else "valve_stuck", f"{self.stuck_at:.6f}")
+            if stuck[0]:
+                self.reported_valve = valve   # the readback of the next tick shows the command
             valve = self.stuck_at     # injected fault: the actuator does not follow
         elif self.stuck_at is not None:
             self.stuck_at = None
