@@ -344,4 +344,9 @@ class MpcController:
             "disturbance_names": np.array(self.aug.disturbances, dtype=str),
             "disturbance_units": np.array([DISTURBANCE_UNITS[d] for d in self.aug.disturbances], dtype=str),
             "model_llrf": np.array(c.model_llrf),
+            # measured-disturbance feedforward: w = [T_cw - T_cw,op (K), (R_L/R_sh)(P_cav - P_cav,op) (W), 0]
+            "feedforward_cold_water": np.array(c.feedforward_cold_water),
+            "feedforward_cavity_power": np.array(c.feedforward_cavity_power),
+            "p_cav_op_W": np.array(self.p_cav_op), "coupling_ratio": np.array(self.params.coupling_ratio),
+            "startup_average_samples": np.array(c.startup_average_samples),
         }

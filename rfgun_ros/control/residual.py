@@ -36,11 +36,12 @@ class InnovationMonitor:
         if not (math.isfinite(threshold) and threshold > 1.0):
             raise ConfigError(f"residual NIS threshold = {threshold!r}: expected a number > 1 (1 = as modelled)")
         self.window, self.threshold = window, float(threshold)
-        self._inv: dict[tuple[bool, ...], np.ndarray] = {}
+        self._inv: dict = {}     # inverse sub-covariance per sensor mask (None = all present)
         self.reset()
 
     def reset(self) -> None:
-        self.values: deque[float] = deque(maxlen=self.window)
+        self.values: deque[float] = deque()
+        self._sum = 0.0
         self.mean = math.nan
         self.alarm = False
 
@@ -49,20 +50,28 @@ class InnovationMonitor:
         sensors (the sub-covariance of the present ones is used); NaN if none present."""
         e = np.asarray(e, float)
         ok = np.isfinite(e)
-        if not ok.any():
+        if ok.all():
+            key = None
+        elif ok.any():
+            key = tuple(ok.tolist())
+            e = e[ok]
+        else:
             return math.nan
-        key = tuple(bool(b) for b in ok)
-        if key not in self._inv:
-            idx = np.flatnonzero(ok)
-            self._inv[key] = np.linalg.inv(self.S[np.ix_(idx, idx)])
-        v = e[ok]
-        return float(v @ self._inv[key] @ v) / v.size
+        inv = self._inv.get(key)
+        if inv is None:
+            idx = np.arange(self.S.shape[0]) if key is None else np.flatnonzero(ok)
+            inv = self._inv[key] = np.linalg.inv(self.S[np.ix_(idx, idx)])
+        return float(e @ inv @ e) / e.size
 
     def update(self, e) -> bool:
         """Add one innovation; returns the alarm state (windowed mean NIS > threshold)."""
         x = self.nis(e)
         if math.isfinite(x):
             self.values.append(x)
-        self.mean = float(np.mean(self.values)) if self.values else math.nan
-        self.alarm = len(self.values) >= max(1, self.window // 2) and self.mean > self.threshold
+            self._sum += x
+            if len(self.values) > self.window:
+                self._sum -= self.values.popleft()
+        n = len(self.values)
+        self.mean = self._sum / n if n else math.nan
+        self.alarm = n >= max(1, self.window // 2) and self.mean > self.threshold
         return self.alarm

@@ -45,6 +45,15 @@ def test_control_export_model(tmp_path):
     assert tuple(z["u_bounds"]) == (0.0, 1.0)
     assert 0 < float(z["u_op"]) < 1
     assert main(["export-model", "-o", str(tmp_path / "m.txt")]) == 2   # user error, no traceback
+    assert not bool(z["feedforward_cavity_power"])
+    ff = tmp_path / "ff.npz"
+    assert main(["export-model", "-o", str(ff)]) == 0               # the shipped variant
+    z = np.load(ff)
+    assert bool(z["feedforward_cavity_power"]) and bool(z["feedforward_cold_water"])
+    assert str(z["model_llrf"]) == "constant_power"
+    from rfgun_ros.model.parameters import load_nominal
+    p = load_nominal()
+    assert float(z["p_cav_op_W"]) == p.forward_power_W and float(z["coupling_ratio"]) == p.coupling_ratio
 
 
 def test_control_results_command_writes_table(tmp_path):
