@@ -21,6 +21,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from rfgun_ros.errors import ConfigError
 from rfgun_ros.model.llrf import make_llrf
 from rfgun_ros.model.parameters import PlantParams
 from rfgun_ros.model.plant import GunPlant
@@ -58,11 +59,24 @@ class Controller(Protocol):
     def update(self, m: Measurement) -> float: ...
 
 
+#: Largest change of the applied valve position per control period (fraction of the stroke):
+#: the valve drive's command slew limit. One garbage command of 1.0 (or 0.6) applied for one tick
+#: collapses the gun by kelvins (the amplitude-loop LLRF's cold-side fold, docs/faults.md); a
+#: +-0.2 step for one tick costs 19 mK (MPC) / 35 mK (PID) and is recovered. The largest move of
+#: any shipped controller in the results scenarios is 0.06 (+-1 kW RF steps: 0.19).
+DEFAULT_MAX_VALVE_STEP = 0.2
+
+
 class PlantRunner:
-    """The simulated plant, one control period per :meth:`advance`."""
+    """The simulated plant, one control period per :meth:`advance`.
+
+    ``max_valve_step``: the applied valve moves at most this fraction of the stroke per period
+    (0 = no limit); limited periods are counted in ``rate_limited``.
+    """
 
     def __init__(self, scenario: Scenario, true_params: PlantParams | None = None, *,
-                 step_s: float = DEFAULT_STEP_S, seed: int | None = None):
+                 step_s: float = DEFAULT_STEP_S, seed: int | None = None,
+                 max_valve_step: float = DEFAULT_MAX_VALVE_STEP):
         self.scenario = scenario
         self.params = true_params or scenario.true_params()
         self.plant = GunPlant(self.params)
@@ -80,6 +94,10 @@ class PlantRunner:
         self.heater_applied, self.pump_applied = ex.heater_fraction, ex.pump_fraction
         self.p_for_W = self.op.inputs[1]
         self._noise_std = scenario.sensor_noise_std_K
+        if not (math.isfinite(max_valve_step) and max_valve_step >= 0):
+            raise ConfigError(f"max_valve_step = {max_valve_step!r}: expected a fraction of the stroke >= 0 per period")
+        self.max_valve_step = float(max_valve_step)
+        self.rate_limited = 0
 
     @property
     def t_s(self) -> float:
@@ -101,6 +119,10 @@ class PlantRunner:
         """Integrate [t_k, t_k+1) with the valve command and the tick's average forward power."""
         ex = self.scenario.inputs_at(self.t_s)
         v = min(max(float(valve_cmd), 0.0), 1.0) if math.isfinite(valve_cmd) else self.valve_applied
+        step = self.max_valve_step
+        if step > 0 and abs(v - self.valve_applied) > step:
+            v = self.valve_applied + math.copysign(step, v - self.valve_applied)
+            self.rate_limited += 1
         self.valve_applied = v
         self.heater_applied, self.pump_applied = ex.heater_fraction, ex.pump_fraction
         self.p_for_W = max(float(p_for_W), 0.0)

@@ -66,8 +66,9 @@ def qos_profiles_yaml(reliability: str = 'reliable', durability: str = 'volatile
 
 
 class BagWriteError(BagError):
-    """Writing to an open bag failed (disk full, file too large, I/O error). ``errno`` and
-    ``strerror`` are the OS error's; ``path`` is the bag; ``cause`` the original OSError."""
+    """Writing to an open bag failed (disk full, file too large, I/O error). ``errno`` is the OS
+    error's, the message names the bag and the OS error (``cannot write bag PATH: No space left on
+    device (ENOSPC)``); ``path`` is the bag; ``cause`` the original OSError."""
 
     def __init__(self, path: str, cause: OSError) -> None:
         code = cause.errno
@@ -348,9 +349,9 @@ class BagWriter:
             raise BagError(f'bag {self.path} is already closed')
 
     def _check_writable(self) -> None:
-        self._check_open()
-        if self.error is not None:
+        if self.error is not None:   # (also once closed: the write error is the reason)
             raise self.error
+        self._check_open()
 
     def __repr__(self) -> str:
         state = 'failed' if self.error is not None else 'closed' if self._closed else 'open'

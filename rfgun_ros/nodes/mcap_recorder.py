@@ -7,17 +7,29 @@ message definitions (rfgun_ros.bag), log time from the node clock (sim time unde
 ``use_sim_time``), chunked and compressed. The file is closed completely on SIGINT/SIGTERM
 (rclpy's signal handler ends the spin; ``destroy_node`` closes the writer) and never
 overwritten.
+
+A write error after the start (disk full, file size limit, I/O error; docs/faults.md) stops the
+recording: one error naming the path and the OS error is logged, an ERROR diagnostic published,
+every later message is dropped (counted ``dropped_after_error``), the file is cut back to its last
+complete record and closed (readable with ``rfgun_ros.bag.read_raw_tolerant``; no summary), the
+stats file is written and, ``error_linger_s`` wall seconds later, the node shuts itself down with
+exit code 1 (a launcher sees it die).
 """
 from __future__ import annotations
 
 import re
 
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidTopicNameException
+from rclpy.validate_full_topic_name import validate_full_topic_name
 
 from rfgun_ros import topics
-from rfgun_ros.bag import BagWriter, qos_profiles_yaml
+from rfgun_ros.bag import BagWriteError, BagWriter, qos_profiles_yaml
 from rfgun_ros.errors import BagError, ConfigError
-from rfgun_ros.nodes.common import OK, Param, ParamNode, positive, regex_list, run
+from rfgun_ros.nodes.common import ERROR, OK, Param, ParamNode, nonneg, positive, regex_list, run
+
+_MSG_TYPE = re.compile(r"[A-Za-z][A-Za-z0-9_]*/msg/[A-Za-z][A-Za-z0-9_]*")
 
 
 class McapRecorder(ParamNode):
@@ -30,10 +42,12 @@ class McapRecorder(ParamNode):
         "chunk_size": Param(1 << 20, "chunk size in bytes", positive, read_only=True),
         "diagnostics_period_s": Param(5.0, "wall s between diagnostics messages", positive),
         "stats_file": Param("", "write per-topic recorded counts here (JSON) at exit"),
+        "error_linger_s": Param(1.0, "wall s the node stays up after a write error (its ERROR diagnostic "
+                                     "reaches the graph), then it exits with code 1", nonneg),
     }
 
-    def __init__(self):
-        super().__init__("mcap_recorder")
+    def __init__(self, **node_kwargs):
+        super().__init__("mcap_recorder", **node_kwargs)
         out = self.p("output")
         if not out:
             raise ConfigError("parameter mcap_recorder.output = '': expected the path of the bag to write (.mcap)")
@@ -42,6 +56,9 @@ class McapRecorder(ParamNode):
         except BagError as exc:
             raise ConfigError(f"parameter mcap_recorder.output = {out!r}: {exc}") from None
         self.subs = {}
+        self.received = 0               # messages handed to the subscription callbacks
+        self.dropped_after_error = 0    # of those, arrived after a write error (not written)
+        self._exit_timer = None
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(self.p("discovery_period_s"), self._discover, clock=self.wall)
         self.create_timer(self.p("diagnostics_period_s"), self._diag, clock=self.wall)
@@ -53,13 +70,26 @@ class McapRecorder(ParamNode):
         return inc and not any(re.search(p, name) for p in self.p("exclude"))
 
     def _discover(self) -> None:
+        if self.writer.failed:
+            return
         for name, types in self.get_topic_names_and_types():
             if name in self.subs or not self._wanted(name) or len(types) != 1:
                 continue
             type_name = types[0]
             try:
-                cls = topics.msg_class(type_name)
-            except (ImportError, AttributeError, ValueError):
+                validate_full_topic_name(name)
+            except InvalidTopicNameException:
+                # (a non-ROS DDS participant can announce any name; rclpy refuses to subscribe)
+                self.get_logger().warning(f"{name!r}: not a valid ROS topic name; not recorded")
+                self.subs[name] = None
+                continue
+            cls = None
+            if _MSG_TYPE.fullmatch(type_name):   # (only then import: the graph may announce anything)
+                try:
+                    cls = topics.msg_class(type_name)
+                except (ImportError, AttributeError):
+                    cls = None
+            if not (isinstance(cls, type) and hasattr(cls, "_TYPE_SUPPORT")):   # a ROS 2 message class
                 self.get_logger().warning(f"{name}: message type {type_name} not installed; not recorded")
                 self.subs[name] = None
                 continue
@@ -67,33 +97,111 @@ class McapRecorder(ParamNode):
             qos = topics.qos(spec.qos) if spec else topics.qos("data")
             rel, dur, hist, depth = topics.QOS_PROFILES[spec.qos if spec else "data"]
             try:
+                sub = self.create_subscription(cls, name, lambda data, n=name: self._on_msg(n, data), qos, raw=True)
+            except RCLError as exc:
+                # the middleware refuses, e.g. this process already has the topic with another type
+                # (/rosout, /diagnostics)
+                self.get_logger().warning(f"{name} [{type_name}]: cannot subscribe ({exc}); not recorded")
+                self.subs[name] = None
+                continue
+            try:   # (no message can arrive before this: callbacks run only when the node spins)
                 self.writer.add_topic(name, type_name, qos_profiles_yaml(rel, dur, hist, depth))
             except BagError as exc:
+                self.destroy_subscription(sub)
+                if isinstance(exc, BagWriteError):
+                    self._on_write_error(exc)
+                    return
                 self.get_logger().error(f"{name}: cannot record: {exc}")
                 self.subs[name] = None
                 continue
-            self.subs[name] = self.create_subscription(cls, name, lambda data, n=name: self._on_msg(n, data),
-                                                       qos, raw=True)
+            self.subs[name] = sub
             self.get_logger().debug(f"recording {name} [{type_name}]")
 
     def _on_msg(self, name: str, data: bytes) -> None:
+        self.received += 1
+        if self.writer.failed:
+            self.dropped_after_error += 1
+            return
         t = self.get_clock().now().nanoseconds
-        self.writer.write_raw(name, data, log_time_ns=t, publish_time_ns=t)
+        try:
+            self.writer.write_raw(name, data, log_time_ns=t, publish_time_ns=t)
+        except BagWriteError as exc:
+            self._on_write_error(exc)
+
+    def _lost_in_failed_write(self) -> int:
+        written = self.writer.written_counts
+        return sum(n - written[t] for t, n in self.writer.counts.items())
+
+    def _on_write_error(self, exc: BagWriteError) -> None:
+        """The first write error: report once, stop recording, exit after error_linger_s."""
+        self.exit_code = 1
+        written = sum(self.writer.written_counts.values())
+        self.get_logger().error(
+            f"{exc}; recording stopped: {written} messages are in the file, "
+            f"{self._lost_in_failed_write()} of the failed chunk are lost, later messages are dropped; "
+            f"the file ends at its last complete record (no summary: read it with read_raw_tolerant); "
+            f"exiting with code 1 in {self.p('error_linger_s'):g} s")
+        self._close_writer()
+        self._diag()
+        linger = float(self.p("error_linger_s"))
+        if linger > 0:
+            self._exit_timer = self.create_timer(linger, self._exit_after_error, clock=self.wall)
+        else:
+            self.done = True
+
+    def _exit_after_error(self) -> None:
+        self._exit_timer.cancel()
+        self._diag()
+        self.done = True
+
+    def _close_writer(self) -> None:
+        """Close the bag; a write error while finishing it (last chunk, summary) is reported."""
+        if self.writer.closed:
+            return
+        already_failed = self.writer.failed
+        try:
+            self.writer.close()
+        except BagWriteError as exc:
+            if not already_failed:
+                self.exit_code = 1
+                self.get_logger().error(f"{exc} while finishing the bag: it has no summary (read it with "
+                                        f"read_raw_tolerant); {sum(self.writer.written_counts.values())} "
+                                        f"messages are in the file, {self._lost_in_failed_write()} lost")
 
     def _diag(self) -> None:
-        self.publish_diagnostics(self.get_clock().now().nanoseconds, OK, "recording",
-                                 {"messages": self.writer.message_count, "topics": len(self.writer.counts),
-                                  "path": self.writer.path})
+        values = {"messages": sum(self.writer.written_counts.values()), "topics": len(self.writer.counts),
+                  "path": self.writer.path}
+        if self.writer.failed:
+            values.update(error=str(self.writer.error), lost_in_failed_write=self._lost_in_failed_write(),
+                          dropped_after_error=self.dropped_after_error)
+            self.publish_diagnostics(self.get_clock().now().nanoseconds, ERROR,
+                                     f"recording stopped: {self.writer.error}", values)
+        else:
+            self.publish_diagnostics(self.get_clock().now().nanoseconds, OK, "recording", values)
 
     def shutdown_hook(self) -> None:
-        if not self.writer.closed:
-            self.writer.close()
-        self.write_stats(self.p("stats_file"), {"recorded": dict(self.writer.counts), "path": self.writer.path})
-        self.get_logger().info(f"closed {self.writer.path}: {self.writer.message_count} messages")
+        self._close_writer()
+        error = self.writer.error
+        try:
+            self.write_stats(self.p("stats_file"), {
+                "recorded": self.writer.written_counts, "path": self.writer.path,
+                "received": self.received, "write_error": None if error is None else str(error),
+                "lost_in_failed_write": self._lost_in_failed_write(),
+                "dropped_after_error": self.dropped_after_error})
+        except OSError as exc:   # e.g. the same full disk
+            self.exit_code = 1
+            self.get_logger().error(f"cannot write the stats file {self.p('stats_file')}: {exc}")
+        n = sum(self.writer.written_counts.values())
+        if error is None:
+            self.get_logger().info(f"closed {self.writer.path}: {n} messages")
+        else:
+            self.get_logger().info(f"closed {self.writer.path} after a write error: {n} messages in the file, "
+                                   f"{self.dropped_after_error} dropped after the error")
 
 
 def main(args=None) -> int:
-    return run(McapRecorder, args)
+    # until_done: after a write error the node ends itself (McapRecorder.done)
+    return run(McapRecorder, args, until_done=True)
 
 
 if __name__ == "__main__":

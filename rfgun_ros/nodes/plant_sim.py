@@ -30,7 +30,7 @@ from std_srvs.srv import Trigger
 
 from rfgun_ros import topics
 from rfgun_ros.errors import ConfigError, ModelError
-from rfgun_ros.loop import PlantRunner
+from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP, PlantRunner
 from rfgun_ros.model.parameters import load_plant_params
 from rfgun_ros.model.simulate import DEFAULT_STEP_S
 from rfgun_ros.nodes.common import ERROR, OK, WARN, Param, ParamNode, nonneg, one_of, positive, run
@@ -150,6 +150,9 @@ class PlantSim(ParamNode):
         "sensor_faults": Param("", "injected sensor faults 'sensor:kind:start_s:end_s;...', kind in "
                                + "|".join(SENSOR_FAULT_KINDS) + " (plant s; tests and drills)", _faults_spec,
                                read_only=True),
+        "max_valve_step": Param(DEFAULT_MAX_VALVE_STEP, "largest change of the applied valve per tick, fraction of "
+                                "the stroke (the drive's slew limit; 0 = none): one tick of a garbage command "
+                                "of 1.0 would collapse the gun (docs/faults.md)", nonneg, read_only=True),
         "valve_faults": Param("", "injected valve faults 'stuck:start_s:end_s;...' (stuck_hidden: the readback "
                               "shows the command): the valve keeps its position "
                               "(plant s; tests and drills)", _valve_faults_spec, read_only=True),
@@ -162,7 +165,8 @@ class PlantSim(ParamNode):
             load_plant_params(self.p("plant_params_file"))  # validate: ConfigError names the key
             sc.plant_params_file = Path(self.p("plant_params_file"))
         seed = self.p("seed")
-        self.runner = PlantRunner(sc, step_s=self.p("integration_step_s"), seed=None if seed < 0 else seed)
+        self.runner = PlantRunner(sc, step_s=self.p("integration_step_s"), seed=None if seed < 0 else seed,
+                                  max_valve_step=self.p("max_valve_step"))
         self.scenario = sc
         self.period_ns = topics.seconds_to_ns(sc.control_period_s)
         q = topics.topic_qos
@@ -201,7 +205,8 @@ class PlantSim(ParamNode):
         self.last_supervise = 0.0
         self.valve_state = "ok"           # ok | holding | safe
         self.controller = self.p("controller_node")
-        self.counts = {"rejected_valve_command": 0, "clamped_valve_command": 0, "foreign_valve_command": 0,
+        self.counts = {"rejected_valve_command": 0, "clamped_valve_command": 0, "rate_limited_valve_command": 0,
+                       "foreign_valve_command": 0,
                        "rejected_forward_power": 0, "lost_events": 0, "safe_valve_ticks": 0, "held_ticks": 0,
                        "held_forward_power_ticks": 0}
         self.intruders: set[str] = set()
@@ -305,9 +310,9 @@ class PlantSim(ParamNode):
             self.wait_since = now
 
     # ---- faults ----------------------------------------------------------------------------------
-    def _event(self, event: str, detail: str = "") -> None:
+    def _event(self, event: str, detail: str = "", tick: int | None = None) -> None:
         if len(self.events) < 200:
-            self.events.append([self.runner.k, event, detail])
+            self.events.append([self.runner.k if tick is None else tick, event, detail])
 
     def _present(self, name: str) -> bool:
         if name == "valve_command":
@@ -517,6 +522,7 @@ class PlantSim(ParamNode):
             pfor = sc.inputs_at(self.runner.t_s).forward_power_W
         self.last_valve, self.last_pfor = valve, pfor
         self.current = None
+        limited = self.runner.rate_limited
         try:
             self.runner.advance(valve, pfor)
         except ModelError as exc:
@@ -524,6 +530,10 @@ class PlantSim(ParamNode):
             self.exit_code = 1
             self.done = True
             return
+        if self.runner.rate_limited != limited:
+            self.counts["rate_limited_valve_command"] += 1
+            self._event("rate_limited_valve_command", f"{valve!r} -> {self.runner.valve_applied:.6f}",
+                        tick=self.runner.k - 1)
         if self.runner.done:
             self.get_logger().info(f"scenario complete: {self.runner.k} ticks, "
                                    f"{time.monotonic() - self.t_wall0:.2f} s wall")
@@ -550,6 +560,7 @@ class PlantSim(ParamNode):
         if self.intruders:
             problems.append("intruder on valve command")
         if c["rejected_valve_command"] or c["clamped_valve_command"] or c["foreign_valve_command"] \
+                or c["rate_limited_valve_command"] \
                 or c["rejected_forward_power"]:
             level = WARN
         if problems:

@@ -25,7 +25,7 @@ import yaml
 from rfgun_ros import topics
 from rfgun_ros.bag import bag_info, read_messages
 from rfgun_ros.launcher import Launcher, write_params
-from rfgun_ros.loop import PlantRunner
+from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP, PlantRunner
 from rfgun_ros.scenario import load_scenario
 
 pytestmark = pytest.mark.integration
@@ -102,7 +102,7 @@ CONTROLLER_FAULT_PARAMS = {"frozen_ticks": 10, "sensor_wait_s": 0.1, "sensor_war
 
 
 def _graph(tmp_path, ros_env, scn: Path, plant_extra: dict, controller: str | None,
-           controller_extra: dict | None = None):
+           controller_extra: dict | None = None, controller_remaps: dict | None = None):
     bag = tmp_path / "run.mcap"
     params = {
         "mcap_recorder": {"output": str(bag), "use_sim_time": True},
@@ -121,7 +121,7 @@ def _graph(tmp_path, ros_env, scn: Path, plant_extra: dict, controller: str | No
     la.start("mcap_recorder", "rfgun_ros.nodes.mcap_recorder")
     la.start("llrf_emulator", "rfgun_ros.nodes.llrf_emulator")
     if controller:
-        la.start(controller, f"rfgun_ros.nodes.{controller}")
+        la.start(controller, f"rfgun_ros.nodes.{controller}", remaps=controller_remaps)
     la.start("plant_sim", "rfgun_ros.nodes.plant_sim")
     return la, bag
 
@@ -197,6 +197,11 @@ def _series(bag: Path, n: int, period_ns: int = 1_000_000_000):
     return stamps, np.array([truth[s] for s in stamps]), np.array([act[s] for s in stamps]), applied
 
 
+def _slew_limited(v: float, prev: float, step: float = DEFAULT_MAX_VALVE_STEP) -> float:
+    """The applied valve for a clamped command ``v`` after ``prev`` (plant_sim max_valve_step)."""
+    return prev + math.copysign(step, v - prev) if abs(v - prev) > step else v
+
+
 # ------------------------------------------------------------------------------------------------
 def test_bad_commands_and_intruder(tmp_path, ros_env):
     """Commands out of range are clamped, non-finite ones rejected (the last valid one held), each
@@ -248,14 +253,18 @@ def test_bad_commands_and_intruder(tmp_path, ros_env):
     st = json.loads((tmp_path / "plant.json").read_text())
     stamps, truth, act, applied = _series(bag, n)
 
-    # expected applied valve by the fault rules: clamp to [0, 1], hold on non-finite; intruder never
-    expect, last = [], trim
+    # expected applied valve by the fault rules: clamp to [0, 1], hold on non-finite, at most
+    # max_valve_step from the last applied one (the drive's slew limit); intruder never
+    expect, last, n_limited = [], trim, 0
     for k in range(n - 1):
         c = script[k]
         if math.isfinite(c):
-            last = min(max(c, 0.0), 1.0)
+            v = _slew_limited(min(max(c, 0.0), 1.0), last)
+            n_limited += v != min(max(c, 0.0), 1.0)
+            last = v
         expect.append(last)
     np.testing.assert_array_equal(applied, expect)
+    assert n_limited >= 3          # 1.7 and -0.3 from trim, and the way back from 1.0 - 0.2
     # the plant re-simulated with those valves gives the recorded truth exactly
     pfor = _by_stamp(bag, topics.FORWARD_POWER, topics.FORWARD_POWER_JOINT)
     ref = _replay_truth(scn, expect + [expect[-1]], [pfor[s] for s in stamps])
@@ -264,6 +273,7 @@ def test_bad_commands_and_intruder(tmp_path, ros_env):
     f = st["faults"]
     assert f["rejected_valve_command"] == sum(1 for v in bad.values() if not math.isfinite(v)) == 3
     assert f["clamped_valve_command"] == sum(1 for v in bad.values() if math.isfinite(v) and not 0 <= v <= 1) == 3
+    assert f["rate_limited_valve_command"] == n_limited
     assert f["foreign_valve_command"] == len(sent_intruder) > 0
     assert st["intruders"] == ["intruder"]
     diags = _plant_diags(bag)
@@ -388,8 +398,10 @@ def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
     st = json.loads((tmp_path / "plant.json").read_text())
     assert st["ticks"] == n
     ev = [(k, e) for k, e, _d in st["events"]]
-    assert [e for _k, e in ev] == ["forward_power_lost"], ev
+    # (the gun runs away after the loss; the PID's large moves are slew-limited, also events)
+    assert [e for _k, e in ev if e != "rate_limited_valve_command"] == ["forward_power_lost"], ev
     k_lost = ev[0][0]
+    assert all(k > k_lost for k, e in ev if e == "rate_limited_valve_command"), ev
     stamps, truth, act, applied = _series(bag, n)
     pfor = _by_stamp(bag, topics.FORWARD_POWER, topics.FORWARD_POWER_JOINT)
     assert max(pfor) == (k_lost - 1) * 1_000_000_000, "the LLRF answered after it was declared lost"
@@ -473,9 +485,22 @@ def test_sensor_faults_on_t_g(tmp_path, ros_env):
     assert np.max(dev) < 20e-3, f"max |T_g - SP| while held = {np.max(dev) * 1e3:.2f} mK"
 
 
-def _soak_schedule(rng: np.random.Generator, duration_s: int) -> tuple[str, list[tuple[int, int, str]], int]:
-    """A seeded random fault schedule: T_g sensor faults of 2..15 s every ~4 min, and the tick at
-    which the controller is killed (then restarted). Returns (sensor_faults spec, loss windows, kill)."""
+def _soak_schedule(rng: np.random.Generator, duration_s: int):
+    """A seeded random fault schedule. Drawn in this order from ``rng`` (so the sensor faults and
+    the kill of a given seed do not depend on what follows them):
+
+    * T_g sensor faults of 2..15 s every ~4 min (kind nan, inf, range, dropout, frozen);
+    * the tick at which the controller is killed (then restarted), in [duration/3, duration/2);
+    * bad valve commands (at most 20) between 30 s and 10 s before the kill, 20..90 s apart,
+      alternately non-finite (NaN, +inf, -inf; 10 s clear of every sensor fault) and out of
+      range, below 0 or above 1 (clamped to 0 / 1, and the drive's slew limit max_valve_step =
+      0.2 moves the valve at most 0.2 towards it for that tick; 60 s clear of every sensor fault
+      and of the previous one). Without the slew limit one tick at 1 collapsed the gun (cold
+      side, -3.7 K in-process);
+    * the window of an intruder on the valve command topic, 30..120 ticks, after the restart.
+
+    Returns (sensor_faults spec, sensor windows, kill tick, {tick: bad command}, intruder window).
+    """
     items, windows, t = [], [], 60
     while True:
         t += int(rng.integers(120, 360))
@@ -487,29 +512,103 @@ def _soak_schedule(rng: np.random.Generator, duration_s: int) -> tuple[str, list
             d += CONTROLLER_FAULT_PARAMS["frozen_ticks"]
         items.append(f"t_g:{kind}:{t}:{t + d}")
         windows.append((t, t + d, kind))
-    return ";".join(items), windows, int(rng.integers(duration_s // 3, duration_s // 2))
+    kill = int(rng.integers(duration_s // 3, duration_s // 2))
+    bad: dict[int, float] = {}
+    kinds = ["nan", "low", "inf", "high", "-inf", "low", "high"]   # cycled: every kind early
+    k, last_low = 30, -10**9
+    while len(bad) < 20:
+        k += int(rng.integers(20, 90))
+        if k >= kill - 10:
+            break
+        kind = kinds[len(bad) % len(kinds)]
+        # non-finite: off the sensor faults (+-10 s); below 0: 60 s clear of them and of the last one
+        ranged = kind in ("low", "high")
+        clear = 60 if ranged else 10
+        if any(a - clear <= k < b + clear for a, b, _kind in windows) or (ranged and k - last_low < 60):
+            continue
+        if ranged:
+            last_low = k
+        off = float(rng.uniform(1e-9, 0.5)) if ranged else 0.0
+        bad[k] = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf, "low": -off}.get(kind, 1.0 + off)
+    a = int(rng.integers(kill + 100, max(kill + 101, duration_s - 180)))
+    intruder = (a, a + int(rng.integers(30, 121)))
+    return ";".join(items), windows, kill, bad, intruder
+
+
+PID_COMMAND = "/fault_test/pid_valve_command"
 
 
 @pytest.mark.slow
 def test_soak_random_faults(tmp_path, ros_env):
-    """Soak: lockstep with a seeded random schedule of T_g sensor faults and one controller kill +
-    restart. RFGUN_SOAK_S sets the plant time (default 900 s in the suite; 86400 for the 24 h soak of
-    issue #7). Checks: every tick ran; the true T_g stays within 10 mK of the set point except during
-    an injected sensor loss (and 60 s after it); the bag holds exactly the messages plant_sim and
-    llrf_emulator say they published on each of their topics; every injected reading was counted."""
+    """Soak: lockstep with a seeded random schedule (``_soak_schedule``) of T_g sensor faults, bad
+    valve commands, an intruder on the valve command topic and one controller kill + restart.
+    RFGUN_SOAK_S sets the plant time (default 900 s in the suite; 86400 for the 24 h soak of
+    issue #7). The LLRF loss stays out: with the forward power held the gun runs away (not
+    survivable without an RF interlock, docs/faults.md).
+
+    Bad commands are injected by a relay (the test's node ``command_relay``, the plant's
+    ``controller_node``): the PID's commands are remapped to PID_COMMAND and the relay forwards
+    each one to /rfgun/valve/command, replacing the value on the scheduled ticks. (A second
+    publisher with the controller's frame_id would race the PID: the plant applies the first
+    command of a tick, so what it rejects or clamps would depend on DDS timing.) The intruder
+    (node ``soak_intruder``, matched before tick 0) answers every tick of its window with valve
+    0.0, which would shut the valve if it were applied.
+
+    Checks: every tick ran; the true T_g stays within 10 mK of the set point except during an
+    injected sensor loss, the controller outage and a clamped command (each + 60 s) -- not
+    excluded: the intruder's window and the non-finite commands; the bag holds exactly the
+    messages plant_sim and llrf_emulator say they published on each of their topics; every
+    injected bad reading was counted by the controller; the plant counted every non-finite command
+    as rejected and every command outside [0, 1] as clamped, exactly, applied the clamped value
+    (slew-limited: at most 0.2 from the last applied one) for the clamped ones and
+    for the rejected ones the mean of the last 10 s of applied commands; it counted every
+    intruder command as foreign and listed exactly the intruder."""
     import os
+
+    import rclpy
     duration = int(os.environ.get("RFGUN_SOAK_S", "900"))
     rng = np.random.default_rng(20261213)
-    spec, windows, kill_tick = _soak_schedule(rng, duration)
+    spec, windows, kill_tick, bad, intruder_window = _soak_schedule(rng, duration)
+    if duration == 900:   # the suite's schedule has both kinds of bad commands
+        assert any(math.isfinite(v) for v in bad.values()) and any(not math.isfinite(v) for v in bad.values()), bad
     scn = _scenario(tmp_path, duration, "soak")
+    remap = {topics.VALVE_COMMAND: PID_COMMAND}
     la, bag = _graph(tmp_path, ros_env, scn, {
-        "controller_node": "pid_controller", "answer_timeout_s": 1.0, "lost_timeout_s": 4.0,
+        "controller_node": "command_relay", "answer_timeout_s": 1.0, "lost_timeout_s": 4.0,
         "lost_tick_period_s": 0.2, "command_hold_s": 5.0, "sensor_faults": spec,
         "safe_valve": round(PlantRunner(load_scenario(scn)).valve_applied - 0.0005, 6),
-        "diagnostics_period_s": 60.0}, "pid_controller", {"kp_per_K": 0.5, "ti_s": 20.0, "td_s": 0.0})
-    probe = Probe(ros_env)
+        "diagnostics_period_s": 60.0}, "pid_controller", {"kp_per_K": 0.5, "ti_s": 20.0, "td_s": 0.0},
+        controller_remaps=remap)
+    probe = Probe(ros_env, "command_relay")
+    intruder = rclpy.create_node("soak_intruder", context=probe.ctx)
+    probe.ex.add_node(intruder)
+    qos = topics.topic_qos(topics.VALVE_COMMAND)
+    relay_pub = probe.node.create_publisher(probe.JointState, topics.VALVE_COMMAND, qos)
+    intruder_pub = intruder.create_publisher(probe.JointState, topics.VALVE_COMMAND, qos)
+    injected: dict[int, float] = {}
+    intruder_sent: list[int] = []
+
+    def relay(msg) -> None:
+        t_ns = topics.stamp_to_ns(msg.header.stamp)
+        k = t_ns // 1_000_000_000
+        value = topics.joint_value(msg, topics.VALVE_JOINT)
+        if k in bad:
+            value = bad[k]
+            injected[k] = value
+        relay_pub.publish(topics.joint_state(t_ns, [topics.VALVE_JOINT], [value], frame_id="command_relay"))
+    relay_sub = probe.node.create_subscription(probe.JointState, PID_COMMAND, relay, qos)
+
+    def on_tick(t_ns: int) -> None:
+        k = t_ns // 1_000_000_000
+        if intruder_window[0] <= k < intruder_window[1]:
+            intruder_pub.publish(topics.joint_state(t_ns, [topics.VALVE_JOINT], [0.0], frame_id="soak_intruder"))
+            intruder_sent.append(k)
+    probe.on_tick = on_tick
     try:
         _wait_recorder_ready(probe, "pid_controller")
+        # the relay hears the PID; plant and recorder hear the relay and the intruder
+        probe.wait_for(lambda: relay_sub.get_publisher_count() >= 1 and relay_pub.get_subscription_count() >= 2
+                       and intruder_pub.get_subscription_count() >= 2, 20.0, "relay and intruder matched")
         probe.start_plant()
         probe.wait_for(lambda: len(probe.ticks) >= kill_tick, max(600.0, duration / 20.0), f"{kill_tick} ticks")
         ctrl = next(p for p in la.procs if p.name == "pid_controller")
@@ -518,7 +617,7 @@ def test_soak_random_faults(tmp_path, ros_env):
         ctrl.proc.wait(timeout=10)
         la.procs.remove(ctrl)
         probe.spin(1.0)
-        la.start("pid_controller", "rfgun_ros.nodes.pid_controller")
+        la.start("pid_controller", "rfgun_ros.nodes.pid_controller", remaps=remap)
         _finish(la, probe, timeout_s=max(600.0, duration / 20.0))
     finally:
         probe.close()
@@ -531,13 +630,32 @@ def test_soak_random_faults(tmp_path, ros_env):
     for t, n in [*st["published"].items(), *llrf["published"].items()]:
         if t != topics.DIAGNOSTICS:   # (several nodes publish diagnostics)
             assert recorded.get(t) == n, f"{t}: recorded {recorded.get(t)} != published {n}"
+    # bad commands: every scheduled one went out (the PID answers every tick before the kill)
+    # and the plant counted each exactly once, by kind
+    assert sorted(injected) == sorted(bad)
+    f = st["faults"]
+    assert f["rejected_valve_command"] == sum(1 for v in bad.values() if not math.isfinite(v))
+    assert f["clamped_valve_command"] == sum(1 for v in bad.values() if math.isfinite(v))
+    act = _by_stamp(bag, topics.ACTUATORS, topics.VALVE_JOINT)
+    applied = [act[(k + 1) * 1_000_000_000] for k in range(duration - 1)]   # over [t_k, t_k+1)
+    for k, v in bad.items():
+        if math.isfinite(v):
+            assert applied[k] == _slew_limited(min(max(v, 0.0), 1.0), applied[k - 1]), (k, v, applied[k])
+        else:
+            assert applied[k] == pytest.approx(float(np.mean(applied[k - 10:k])), abs=1e-15), (k, v)
+    # the intruder: every command it sent counted as foreign, never applied, the node listed
+    assert len(intruder_sent) == intruder_window[1] - intruder_window[0]
+    assert f["foreign_valve_command"] == len(intruder_sent)
+    assert st["intruders"] == ["soak_intruder"]
+    assert all(applied[k] != 0.0 for k in intruder_sent if k < duration - 1)
     truth = _by_stamp(bag, topics.TRUTH_T_G)
     sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
     # the controller outage: from the kill to the first answer of the restarted controller
     # (lost/hold events if the plant declared it lost; else it waited and re-sent the tick)
-    k_out = [k for k, e, _d in st["events"] if e.startswith("valve")] or [kill_tick]
+    k_out = [k for k, e, _d in st["events"] if e.startswith("valve") and k >= kill_tick - 5] or [kill_tick]
     excluded = set()
-    for a, b, _kind in windows + [(kill_tick - 5, max(k_out) + 1, "kill")]:
+    clamped = [(k, k + 1, "clamped") for k, v in bad.items() if math.isfinite(v)]
+    for a, b, _kind in windows + clamped + [(kill_tick - 5, max(k_out) + 1, "kill")]:
         excluded |= set(range(a, b + 60))
     dev = np.array([abs(truth[k * 1_000_000_000] - sp) for k in range(duration) if k not in excluded])
     assert np.max(dev) < 10e-3, f"max |T_g - SP| outside the fault windows = {np.max(dev) * 1e3:.2f} mK"
@@ -588,3 +706,52 @@ def test_stuck_valve_is_reported(tmp_path, ros_env):
     warn = [k for k, (lv, _m) in levels.items() if lv == 1]
     assert warn and 45 <= min(warn) <= 70, levels
     assert levels[max(levels)][0] == 0 and max(levels) >= 71, levels
+
+
+def test_mpc_water_sensor_faults_and_hidden_stuck_valve(tmp_path, ros_env):
+    """The shipped MPC on topics. (1) Sensor faults on the water sensors: T_1 dropout for 30 s,
+    T_4 NaN for 10 s -- rejected and counted exactly, the valve is never held (T_g is fine), the
+    Kalman filter predicts through the gap and the true T_g stays within 2 mK. (2) From 130 s the
+    valve is stuck but its readback shows the commands (plant `valve_faults` stuck_hidden), so
+    the readback check cannot see it; after the +0.5 K cold-water step at 150 s the model-residual
+    monitor reports it (WARN on rfgun/mpc_controller/model) within 15 s, never before 130 s."""
+    n = 200
+    doc = {"format": "rfgun_ros/scenario/1", "name": "mpcf", "duration_s": n, "control_period_s": 1.0,
+           "seed": 12, "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
+           "cold_water_degC": [{"type": "constant", "value": 40.0},
+                               {"type": "step", "time_s": 150, "amplitude": 0.5}]}
+    scn = tmp_path / "mpcf.yaml"
+    scn.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    la, bag = _graph(tmp_path, ros_env, scn, {"controller_node": "mpc_controller",
+                                              "sensor_faults": "t_1:dropout:60:90;t_4:nan:100:110",
+                                              "valve_faults": "stuck_hidden:130:200"},
+                     "mpc_controller", {"diagnostics_period_s": 5.0})
+    probe = Probe(ros_env)
+    try:
+        _wait_recorder_ready(probe, "mpc_controller")
+        probe.start_plant()
+        _finish(la, probe)
+    finally:
+        probe.close()
+        la.stop()
+    st = json.loads((tmp_path / "plant.json").read_text())
+    assert st["ticks"] == n
+    assert [(k, e) for k, e, _d in st["events"] if e.startswith("valve_stuck")] == [(130, "valve_stuck_hidden")]
+    stats = json.loads((tmp_path / "controller.json").read_text())
+    assert stats["sensor_faults"] == {"t_1_missing": 30, "t_4_nonfinite": 10}
+    assert stats["held_ticks"] == 0 and stats["valve_mismatch_ticks"] == 0
+    truth = _by_stamp(bag, topics.TRUTH_T_G)
+    sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
+    dev = [abs(truth[k * 1_000_000_000] - sp) for k in range(130)]
+    assert max(dev) < 2e-3, f"max |T_g - SP| before the valve sticks: {max(dev) * 1e3:.2f} mK"
+    # the residual diagnostics: OK until the valve sticks, WARN within 15 s of the step
+    levels = []
+    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
+        for s in msg.status:
+            if s.name == "rfgun/mpc_controller/model":
+                lv = s.level[0] if isinstance(s.level, bytes) else int(s.level)
+                levels.append((topics.stamp_to_ns(msg.header.stamp) / 1e9, lv))
+    assert levels and all(lv == 0 for t, lv in levels if t < 130.0), levels
+    warn = [t for t, lv in levels if lv == 1]
+    assert warn and 130.0 < min(warn) <= 165.0, levels
+    assert 130.0 < stats["residual_first_alarm_s"] <= 165.0 and stats["residual_alarm_ticks"] > 0

@@ -278,3 +278,127 @@ def test_llrf_and_mpc_fixtures_answer_a_valid_tick(llrf, mpc_node):
     assert len(mpc_node.published_cmds) == m0       # the shipped variant also waits for the LLRF
     mpc_node._on_llrf(_joint((1000, 0), ["forward_power", "cavity_power"], [30000.0, 30000.0]))
     assert len(mpc_node.published_cmds) == m0 + 1
+
+
+# ---- mcap_recorder: raw bytes on arbitrary topics -------------------------------------------
+#: topic types the recorder can record (installed) and ones it must skip (missing, malformed,
+#: not a message, an attribute of a message module that is not a class)
+GOOD_TYPES = ["std_msgs/msg/String", "sensor_msgs/msg/Temperature", "diagnostic_msgs/msg/DiagnosticArray",
+              "sensor_msgs/msg/JointState"]
+BAD_TYPES = ["std_msgs/msg/Nope", "nope_msgs/msg/X", "std_msgs/srv/String", "std_msgs/String", "std_msgs",
+             "std_msgs/msg/__name__", "std_msgs/msg/_string", "", ".x/msg/Y", "os/msg/path"]
+STRICT_NAME = r"/[a-z][a-z0-9_]{0,6}(/[a-z][a-z0-9]{0,6}){0,2}"
+graph_names = st.one_of(st.from_regex(STRICT_NAME, fullmatch=True), st.text(max_size=10).map(lambda s: "/" + s),
+                        st.sampled_from(["/rosout", "/parameter_events", "/a//b", "/~x", "/{x}", "/9"]))
+graph_types = st.one_of(st.sampled_from(GOOD_TYPES + BAD_TYPES), st.text(max_size=16))
+graphs = st.lists(st.tuples(graph_names, st.lists(graph_types, max_size=2)), max_size=6)
+raw_msgs = st.lists(st.tuples(st.integers(0, 50), st.binary(max_size=200)), max_size=40)
+
+
+@pytest.fixture(scope="module")
+def recorder_run(rclpy_ctx, tmp_path_factory):
+    """run(graph, msgs, tamper=None) -> messages recorded: an in-process mcap_recorder (its own
+    bag, chunk_size 256 so chunks fill up) that sees ``graph`` as the topic list, gets each
+    ``(i, data)`` of ``msgs`` through the subscription callback of its i-th (mod n) recorded topic,
+    is shut down like at SIGINT, and is checked: every message handed to a callback is in the bag
+    exactly once, byte for byte, in order; the bag is complete (summary) and the stats file counts
+    what it holds; a topic that appears once with a good name and an installed type is recorded,
+    one with a bad type is not."""
+    import itertools
+    import json
+    import re
+    from collections import Counter
+
+    from rclpy.parameter import Parameter
+    from rfgun_ros.bag import bag_info, read_raw, read_raw_tolerant
+    from rfgun_ros.nodes.mcap_recorder import McapRecorder
+
+    root = tmp_path_factory.mktemp("recorder_prop")
+    serial = itertools.count()
+
+    class Recorder(McapRecorder):
+        fake_graph: list = []
+
+        def get_topic_names_and_types(self, no_demangle=False):
+            return list(self.fake_graph)
+
+    def run(graph, msgs, tamper=None) -> int:
+        k = next(serial)
+        bag, stats = root / f"r{k}.mcap", root / f"r{k}.json"
+        Recorder.fake_graph = graph
+        node = Recorder(parameter_overrides=[Parameter("output", value=str(bag)),
+                                             Parameter("stats_file", value=str(stats)),
+                                             Parameter("chunk_size", value=256)])
+        try:
+            if tamper is not None:
+                tamper(node.writer)
+            recorded = [n for n, sub in node.subs.items() if sub is not None]
+            sent = []
+            for i, data in msgs:
+                if recorded:
+                    name = recorded[i % len(recorded)]
+                    node.subs[name].callback(data)
+                    sent.append((name, data))
+            node.shutdown_hook()
+        finally:
+            node.destroy_node()
+        # which topics: decided independently of the node's code for the unambiguous entries
+        once = Counter(n for n, _t in graph)
+        for name, types in graph:
+            if once[name] == 1 and len(types) == 1 and name != "/parameter_events":
+                # (the node's own /rosout (Log) and /diagnostics cannot take another type in its process)
+                own = {"/rosout": "rcl_interfaces/msg/Log", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray"}
+                if re.fullmatch(STRICT_NAME, name) and types[0] in GOOD_TYPES and own.get(name, types[0]) == types[0]:
+                    assert name in recorded, (name, types)
+                if types[0] in BAD_TYPES:
+                    assert name not in recorded, (name, types)
+        got = [(t, d) for t, _ty, _lt, _pt, d in read_raw_tolerant(str(bag))]
+        assert got == sent
+        assert Counter((t, d) for t, _ty, _lt, _pt, d in read_raw(str(bag))) == Counter(sent)
+        info = bag_info(str(bag))
+        assert info["complete"] and info["message_count"] == len(sent)
+        assert set(info["topics"]) == set(recorded)
+        st_doc = json.loads(stats.read_text())
+        assert st_doc["recorded"] == {n: sum(1 for t, _d in sent if t == n) for n in recorded}
+        assert st_doc["received"] == len(sent) and st_doc["dropped_after_error"] == 0
+        assert st_doc["write_error"] is None
+        bag.unlink()
+        return len(sent)
+    return run
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(graphs, raw_msgs)
+def test_recorder_callback_writes_every_message_once(recorder_run, graph, msgs):
+    """Arbitrary topic lists (names and types as a DDS graph could announce them) and arbitrary
+    raw payloads through the recorder's subscription callbacks: no exception; every message is in
+    the (complete) bag exactly once, byte for byte, in arrival order; the stats count it."""
+    recorder_run(graph, msgs)
+
+
+def test_recorder_property_check_is_not_vacuous(recorder_run):
+    """The check above records messages, and fails when a message is written twice or lost."""
+    graph = [("/a", ["std_msgs/msg/String"]), ("/b", ["sensor_msgs/msg/Temperature"]), ("/c", ["nope/msg/X"])]
+    msgs = [(i, bytes([i]) * (i * 7)) for i in range(30)]
+    assert recorder_run(graph, msgs) == 30
+
+    def twice(writer):
+        orig = writer.write_raw
+
+        def write_raw(topic, data, **kw):
+            orig(topic, data, **kw)
+            orig(topic, data, **kw)
+        writer.write_raw = write_raw
+
+    def lose_one(writer):
+        orig, seen = writer.write_raw, []
+
+        def write_raw(topic, data, **kw):
+            seen.append(topic)
+            if len(seen) != 17:
+                orig(topic, data, **kw)
+        writer.write_raw = write_raw
+
+    for tamper in (twice, lose_one):
+        with pytest.raises(AssertionError):
+            recorder_run(graph, msgs, tamper)
