@@ -142,7 +142,8 @@ LIMITS = """## How the best MPC gets there, and what limits it (read with the ta
   P_for,0 tan^2(psi) to P_for for any detuning (20 W at 1 mK, 500 W at 5 mK), so P_for is a strong
   function of T_g itself and the loop ran away under 1 mK sensor noise; the cavity power is not.
   Robustness (same tuning, in-process, 2026-12-13): +-1 kW steps peak at 7.2 / 7.4 mK (PID 21.6 /
-  29.5 mK; `offset_free` 28 mK and runs away at -1 kW), +3 kW at 21.7 mK (PID 37.7 mK).
+  29.5 mK; `offset_free` 28 mK and runs away at -1 kW), +3 kW at 35.9 mK (PID 37.7 mK; 21.7 mK
+  without the plant's valve slew limit of 0.2 per tick, `max_valve_step`, docs/faults.md).
 - **Start-up**: the offset-free variants hold the applied valve for 30 s and converge their
   estimator on the mean reading (`startup_average_samples`); converged on one noisy reading the
   slow disturbance states took the noise for a real offset and moved the gun by ~0.9 mK for
