@@ -23,7 +23,11 @@ weights:
 constraints:
   valve_min: 0.0               # eq. (46): 0 <= alpha_v <= 1
   valve_max: 1.0
-  max_move_per_step: null      # no rate limit: the valve actuator itself is the 3 s lag (eq. (29))
+  max_move_per_step: 0.05      # |Delta alpha_v| per sample: the plant's valve drive slew limit
+                               # (plant_sim max_valve_step, rfgun_ros.loop.DEFAULT_MAX_VALVE_STEP =
+                               # 0.05, full stroke in 20 s); planning with it: rf_step peak 2.30 ->
+                               # 2.24 mK (2026-12-13). Without it the QP's first move could exceed
+                               # what the drive applies
 estimator:
   sensor_noise_K: 0.001        # K: PT100 four-wire noise of about 1 mK (scenario files)
   state_noise_K: 1.0e-5        # K per sample: model error on the temperatures; small, so the filter
@@ -98,7 +102,7 @@ variants:
     # +-1 kW and +3 kW as robustness checks; grid r in {0.01, 0.003, 0.002, 0.001}, Q_gun in
     # {1, 0.5, 0.3, 0.2, 0.1} W):
     r_per_permille2: 0.001     # r: with both disturbances measured the moves after a step may be
-                               # large and early; 0.01 -> 0.001: rf_step peak 3.1 -> 2.1 mK, cw_step
+                               # large and early; 0.01 -> 0.001: rf_step peak 3.1 -> 2.1 mK (2.24 with the valve slew limit), cw_step
                                # 1.5 -> 0.9 mK; valve travel stays 1/10 of the PID's (noise: 2.2 strokes/h)
     disturbance_noise:
       T_cw: 0.001              # K: only the unmeasured part (sensor offset of T_cw)

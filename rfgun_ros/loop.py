@@ -59,12 +59,13 @@ class Controller(Protocol):
     def update(self, m: Measurement) -> float: ...
 
 
-#: Largest change of the applied valve position per control period (fraction of the stroke):
-#: the valve drive's command slew limit. One garbage command of 1.0 (or 0.6) applied for one tick
-#: collapses the gun by kelvins (the amplitude-loop LLRF's cold-side fold, docs/faults.md); a
-#: +-0.2 step for one tick costs 19 mK (MPC) / 35 mK (PID) and is recovered. The largest move of
-#: any shipped controller in the results scenarios is 0.06 (+-1 kW RF steps: 0.19).
-DEFAULT_MAX_VALVE_STEP = 0.2
+#: Largest change of the applied valve position per control period (fraction of the stroke): the
+#: valve drive's command slew limit, full stroke in 20 s. Without it one garbage command of 1.0 (or
+#: 0.6) applied for one tick collapsed the gun by kelvins (the amplitude-loop LLRF's cold side,
+#: docs/faults.md), and with 0.2 a 24 h soak still collapsed with a calm PI; with 0.05 a one-tick
+#: command of +-1 costs 12 / 10 mK (calm PI), 9 / 6 mK (shipped PID), 6 / 6 mK (shipped MPC), each
+#: recovered. The shipped controllers' largest move in the five results scenarios is 0.06.
+DEFAULT_MAX_VALVE_STEP = 0.05
 
 
 class PlantRunner:

@@ -135,15 +135,17 @@ LIMITS = """## How the best MPC gets there, and what limits it (read with the ta
   the 1 mK sensor noise hardly reaches the valve (valve travel 1/14 of the PID's).
 - **RF step** (`rf_step`): T_g rises at {rate:.1f} mK/s from the first RF pulse of the step. The
   feedforward moves the valve in the same tick, but the cooling acts through the valve lag (3 s)
-  and the pipe water, so about 2 mK pass before the heat balance is restored: that is the floor of
+  and the pipe water, so about 2.2 mK pass before the heat balance is restored: that is the floor of
   any controller that does not know the step in advance. Without the cavity power (`offset_free`)
   the step is seen only through the noisy T_g (9.5 mK peak). Feeding the *forward* power forward
   does not work with the physical LLRF (tried 2026-12-13): the amplitude loop adds
   P_for,0 tan^2(psi) to P_for for any detuning (20 W at 1 mK, 500 W at 5 mK), so P_for is a strong
   function of T_g itself and the loop ran away under 1 mK sensor noise; the cavity power is not.
-  Robustness (same tuning, in-process, 2026-12-13): +-1 kW steps peak at 7.2 / 7.4 mK (PID 21.6 /
-  29.5 mK; `offset_free` 28 mK and runs away at -1 kW), +3 kW at 35.9 mK (PID 37.7 mK; 21.7 mK
-  without the plant's valve slew limit of 0.2 per tick, `max_valve_step`, docs/faults.md).
+  Robustness (same tuning, in-process, 2026-12-13): +-1 kW steps peak at 13.8 / 17.6 mK (PID
+  22.5 / 29.5 mK; `offset_free` 28 mK and runs away at -1 kW), +3 kW at 37.5 mK (PID 38.1 mK).
+  These large steps are limited by the valve drive's slew limit (0.05 of the stroke per tick,
+  `max_valve_step`, docs/faults.md; the MPC plans with it, `max_move_per_step`): without it the
+  +-1 kW peaks were 7.2 / 7.4 mK, but one garbage command could collapse the gun.
 - **Start-up**: the offset-free variants hold the applied valve for 30 s and converge their
   estimator on the mean reading (`startup_average_samples`); converged on one noisy reading the
   slow disturbance states took the noise for a real offset and moved the gun by ~0.9 mK for

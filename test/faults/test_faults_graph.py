@@ -187,6 +187,28 @@ def _replay_truth(scn: Path, valve_applied: list[float], p_for: list[float]) -> 
     return np.array(out)
 
 
+def _messages_lost(tmp_path: Path, bag: Path, nodes=("plant", "llrf")) -> int:
+    """Messages plant_sim and llrf_emulator published (their stats) minus those in the bag, summed
+    over their topics (/diagnostics excluded: several nodes publish it)."""
+    rec = {t: v["count"] for t, v in bag_info(str(bag))["topics"].items()}
+    lost = 0
+    for node in nodes:
+        for t, n in json.loads((tmp_path / f"{node}.json").read_text())["published"].items():
+            if t != topics.DIAGNOSTICS:
+                lost += n - rec.get(t, 0)
+    return lost
+
+
+def _figures(test: str, **figures) -> None:
+    """Measured figures of a fault test, appended as one JSON line to $RFGUN_FAULT_FIGURES if set
+    (bench/bench_faults.py collects them into the table of docs/faults.md); no-op otherwise."""
+    import os
+    path = os.environ.get("RFGUN_FAULT_FIGURES")
+    if path:
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(json.dumps({"test": test, **figures}) + "\n")
+
+
 def _series(bag: Path, n: int, period_ns: int = 1_000_000_000):
     truth = _by_stamp(bag, topics.TRUTH_T_G)
     act = _by_stamp(bag, topics.ACTUATORS, topics.VALVE_JOINT)
@@ -264,7 +286,7 @@ def test_bad_commands_and_intruder(tmp_path, ros_env):
             last = v
         expect.append(last)
     np.testing.assert_array_equal(applied, expect)
-    assert n_limited >= 3          # 1.7 and -0.3 from trim, and the way back from 1.0 - 0.2
+    assert n_limited == 3          # 1.7, -0.3 and 1 + 1e-9 from about trim
     # the plant re-simulated with those valves gives the recorded truth exactly
     pfor = _by_stamp(bag, topics.FORWARD_POWER, topics.FORWARD_POWER_JOINT)
     ref = _replay_truth(scn, expect + [expect[-1]], [pfor[s] for s in stamps])
@@ -279,6 +301,12 @@ def test_bad_commands_and_intruder(tmp_path, ros_env):
     diags = _plant_diags(bag)
     assert any(d[3].get("intruders") == "intruder" and d[1] >= 1 and "intruder" in d[2] for d in diags), diags[-1]
     assert int(diags[-1][3]["rejected_valve_command"]) == 3
+    sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
+    _figures("bad_commands_and_intruder", fault="valve commands NaN/inf/out of range, intruder every 3rd tick",
+             peak_mK=float(np.max(np.abs(np.array(truth) - sp)) * 1e3), detect="same tick (per command)",
+             rejected=f["rejected_valve_command"], clamped=f["clamped_valve_command"],
+             rate_limited=f["rate_limited_valve_command"], foreign=f["foreign_valve_command"],
+             messages_lost=_messages_lost(tmp_path, bag))
 
 
 def test_controller_killed_then_restarted(tmp_path, ros_env):
@@ -371,6 +399,10 @@ def test_controller_killed_then_restarted(tmp_path, ros_env):
     lost = [d for d in diags if k_lost * 1e9 < d[0] <= k_back * 1e9]
     assert lost and all(d[1] == 2 for d in lost), lost
     assert any("safe valve" in d[2] for d in lost)
+    _figures("controller_killed_then_restarted", fault="controller SIGKILL, restart at the safe valve",
+             peak_mK=float(np.max(dev) * 1e3), detect_ticks=k_lost - killed_at[0], hold_ticks=k_safe - k_hold,
+             safe_ticks=k_ok - k_safe, first_command_jump=abs(float(applied[k_ok]) - safe),
+             messages_lost=_messages_lost(tmp_path, bag))
 
 
 def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
@@ -387,6 +419,7 @@ def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
         _wait_recorder_ready(probe, "pid_controller")
         probe.start_plant()
         probe.wait_for(lambda: len(probe.ticks) >= 40, 60.0, "40 ticks")
+        killed_at = len(probe.ticks)
         llrf = next(p for p in la.procs if p.name == "llrf_emulator")
         llrf.stopped = True
         llrf.proc.send_signal(signal.SIGKILL)
@@ -412,6 +445,12 @@ def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
     assert st["faults"]["lost_events"] == 1
     diags = [d for d in _plant_diags(bag) if d[0] > k_lost * 1e9]
     assert diags and all(d[1] >= 1 and "LLRF lost" in d[2] and d[3]["llrf_lost"] == "True" for d in diags), diags
+    sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
+    dev = np.abs(np.array(truth) - sp) * 1e3
+    _figures("llrf_lost_holds_forward_power", fault="LLRF emulator SIGKILL (forward power held)",
+             detect_ticks=k_lost - killed_at, peak_mK_before_loss=float(np.max(dev[:k_lost])),
+             peak_mK_after_loss=float(np.max(dev[k_lost:])), held_ticks=st["faults"]["held_forward_power_ticks"],
+             messages_lost=_messages_lost(tmp_path, bag, ("plant",)))
 
 
 def test_sensor_faults_on_t_g(tmp_path, ros_env):
@@ -483,6 +522,10 @@ def test_sensor_faults_on_t_g(tmp_path, ros_env):
         blind[a:min(b + 30, len(dev))] = True
     assert np.max(dev[~blind]) < 10e-3, f"max |T_g - SP| with T_g measured = {np.max(dev[~blind]) * 1e3:.2f} mK"
     assert np.max(dev) < 20e-3, f"max |T_g - SP| while held = {np.max(dev) * 1e3:.2f} mK"
+    _figures("sensor_faults_on_t_g", fault="T_g NaN/inf, out of range, frozen 40 s, dropout 4 s (PI held)",
+             peak_mK_while_held=float(np.max(dev[blind]) * 1e3), peak_mK_measured=float(np.max(dev[~blind]) * 1e3),
+             detect="same tick (frozen: at the 10th identical reading)", warn_after_s=warn_s, error_after_s=error_s,
+             messages_lost=_messages_lost(tmp_path, bag))
 
 
 def _soak_schedule(rng: np.random.Generator, duration_s: int):
@@ -494,9 +537,9 @@ def _soak_schedule(rng: np.random.Generator, duration_s: int):
     * bad valve commands (at most 20) between 30 s and 10 s before the kill, 20..90 s apart,
       alternately non-finite (NaN, +inf, -inf; 10 s clear of every sensor fault) and out of
       range, below 0 or above 1 (clamped to 0 / 1, and the drive's slew limit max_valve_step =
-      0.2 moves the valve at most 0.2 towards it for that tick; 60 s clear of every sensor fault
+      0.05 moves the valve at most 0.05 towards it for that tick; 60 s clear of every sensor fault
       and of the previous one). Without the slew limit one tick at 1 collapsed the gun (cold
-      side, -3.7 K in-process);
+      side, -3.7 K in-process), with a limit of 0.2 too (24 h soak);
     * the window of an intruder on the valve command topic, 30..120 ticks, after the restart.
 
     Returns (sensor_faults spec, sensor windows, kill tick, {tick: bad command}, intruder window).
@@ -560,7 +603,7 @@ def test_soak_random_faults(tmp_path, ros_env):
     messages plant_sim and llrf_emulator say they published on each of their topics; every
     injected bad reading was counted by the controller; the plant counted every non-finite command
     as rejected and every command outside [0, 1] as clamped, exactly, applied the clamped value
-    (slew-limited: at most 0.2 from the last applied one) for the clamped ones and
+    (slew-limited: at most max_valve_step from the last applied one) for the clamped ones and
     for the rejected ones the mean of the last 10 s of applied commands; it counted every
     intruder command as foreign and listed exactly the intruder."""
     import os
@@ -668,6 +711,13 @@ def test_soak_random_faults(tmp_path, ros_env):
             n_bad = (b - a) - (CONTROLLER_FAULT_PARAMS["frozen_ticks"] - 1 if kind == "frozen" else 0)
             want[f"t_g_{kinds[kind]}"] = want.get(f"t_g_{kinds[kind]}", 0) + n_bad
     assert stats["sensor_faults"] == want
+    all_dev = np.array([abs(truth[k * 1_000_000_000] - sp) for k in range(duration)]) * 1e3
+    _figures("soak_random_faults", fault=f"soak {duration} s: {len(windows)} T_g faults, {len(bad)} bad commands, "
+             f"intruder {intruder_window[1] - intruder_window[0]} ticks, controller kill",
+             peak_mK_outside_windows=float(np.max(dev) * 1e3), peak_mK_overall=float(np.max(all_dev)),
+             rejected=f["rejected_valve_command"], clamped=f["clamped_valve_command"],
+             rate_limited=f["rate_limited_valve_command"], foreign=f["foreign_valve_command"],
+             messages_lost=_messages_lost(tmp_path, bag))
 
 
 def test_stuck_valve_is_reported(tmp_path, ros_env):
@@ -706,6 +756,10 @@ def test_stuck_valve_is_reported(tmp_path, ros_env):
     warn = [k for k, (lv, _m) in levels.items() if lv == 1]
     assert warn and 45 <= min(warn) <= 70, levels
     assert levels[max(levels)][0] == 0 and max(levels) >= 71, levels
+    sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
+    _figures("stuck_valve_is_reported", fault="valve stuck 40-70 s (readback shows it)",
+             detect_s=min(warn) - 40, peak_mK=float(np.max(np.abs(np.array(truth) - sp)) * 1e3),
+             mismatch_ticks=stats["valve_mismatch_ticks"], messages_lost=_messages_lost(tmp_path, bag))
 
 
 def test_mpc_water_sensor_faults_and_hidden_stuck_valve(tmp_path, ros_env):
@@ -755,3 +809,9 @@ def test_mpc_water_sensor_faults_and_hidden_stuck_valve(tmp_path, ros_env):
     warn = [t for t, lv in levels if lv == 1]
     assert warn and 130.0 < min(warn) <= 165.0, levels
     assert 130.0 < stats["residual_first_alarm_s"] <= 165.0 and stats["residual_alarm_ticks"] > 0
+    full = [abs(truth[k * 1_000_000_000] - sp) * 1e3 for k in range(n)]
+    _figures("mpc_water_sensor_faults_and_hidden_stuck_valve",
+             fault="MPC: T_1 dropout 30 s, T_4 NaN 10 s; valve stuck from 130 s, readback shows the commands",
+             peak_mK_sensor_faults=max(dev) * 1e3, detect_s_after_stick=stats["residual_first_alarm_s"] - 130.0,
+             detect_s_after_step=stats["residual_first_alarm_s"] - 150.0, peak_mK_stuck=max(full[130:]),
+             messages_lost=_messages_lost(tmp_path, bag))

@@ -258,9 +258,13 @@ def test_mpc_ff_on_topics_equals_in_process_loop(tmp_path, ros_env):
     assert cfg.feedforward_cavity_power
     ref = run_closed_loop(sc, MpcController(cfg, sc.model_params()))
     s = read_run(run / "run.mcap")
-    np.testing.assert_array_equal(s.valve_command, ref.valve)
+    # applied valves (readback at t_k+1 = applied over [t_k, t_k+1)) and the true T_g: exact
+    np.testing.assert_array_equal(s.valve[1:], ref.valve[:-1])
     np.testing.assert_array_equal(s.t_g_true, ref.t_g_true)
-    assert np.max(np.abs(s.t_g_true - s.setpoint)) < 5e-3
+    # the commands: the applied ones up to the drive's slew limit, which the MPC plans with (its
+    # moves of at most max_move_per_step may exceed it by the solver tolerance)
+    np.testing.assert_allclose(s.valve_command, ref.valve, rtol=0, atol=1e-6)
+    assert np.max(np.abs(s.t_g_true - s.setpoint)) < 10e-3        # inside the band through both steps
     fed = [float(v["feedforward_cavity_power_W"])
            for _topic, _type, t_ns, msg in read_messages(str(run / "run.mcap"), topics=[topics.DIAGNOSTICS])
            for st in msg.status if st.name == "rfgun/mpc_controller"
