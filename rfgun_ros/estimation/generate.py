@@ -26,6 +26,7 @@ from typing import Callable
 import numpy as np
 
 from rfgun_ros.control.pid import PidController, PidGains
+from rfgun_ros.errors import BagError
 from rfgun_ros.estimation.dataset import Dataset, write_bag
 from rfgun_ros.loop import Measurement, run_closed_loop
 from rfgun_ros.model.parameters import PlantParams, load_nominal
@@ -179,9 +180,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("out_dir", nargs="?", default="bags")
     args = ap.parse_args(argv)
     out = Path(args.out_dir)
-    for spec in (IDENT_SPEC, VALIDATION_SPEC):
-        n = write_dataset_bag(spec, out / f"{spec.name}.mcap")
-        print(f"{out / (spec.name + '.mcap')}: {n} messages, {spec.duration_s / 3600:.1f} h, seed {spec.seed}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for spec in (IDENT_SPEC, VALIDATION_SPEC):
+            n = write_dataset_bag(spec, out / f"{spec.name}.mcap")
+            print(f"{out / (spec.name + '.mcap')}: {n} messages, {spec.duration_s / 3600:.1f} h, seed {spec.seed}")
+    except (BagError, OSError) as exc:
+        print(f"error: {exc}")
+        return 2
     return 0
 
 
