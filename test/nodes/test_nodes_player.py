@@ -63,10 +63,10 @@ class Probe:
         rclpy.init(context=self.ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node("player_probe", context=self.ctx)
         self.got: dict[str, list[tuple[float, bytes]]] = {t: [] for t in subs}
-        for t, type_name in subs.items():
-            self.node.create_subscription(topics.msg_class(type_name), t,
-                                          lambda d, t=t: self.got[t].append((time.monotonic(), d)),
-                                          replay_qos(t, ""), raw=True)
+        self.subs = [self.node.create_subscription(topics.msg_class(type_name), t,
+                                                   lambda d, t=t: self.got[t].append((time.monotonic(), d)),
+                                                   replay_qos(t, ""), raw=True)
+                     for t, type_name in subs.items()]
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
 
@@ -75,12 +75,21 @@ class Probe:
         while time.monotonic() < end:
             self.ex.spin_once(timeout_sec=0.005)
 
-    def start(self, timeout_s: float = 20.0) -> float:
+    def start(self, timeout_s: float = 20.0, published=None) -> float:
+        """Call ~/start once the subscriptions of ``published`` (default: all) are matched to the
+        player's publishers."""
         cli = self.node.create_client(Trigger, "/mcap_player/start")
         end = time.monotonic() + timeout_s
         while not cli.service_is_ready():
             assert time.monotonic() < end, "mcap_player offered no ~/start service"
             self.spin(0.05)
+        # every subscription matched to the player's publisher (the player starts once the graph
+        # shows them matched; under load the graph can lag behind: found by CI, /clock)
+        wait = [sub for sub in self.subs if published is None or sub.topic_name in published]
+        while not all(sub.get_publisher_count() >= 1 for sub in wait):
+            assert time.monotonic() < end, "the player's publishers were not matched"
+            self.spin(0.05)
+        self.spin(0.2)
         fut = cli.call_async(Trigger.Request())
         retry_at = time.monotonic() + 1.0
         while not fut.done():   # a response can be dropped before DDS matched it: ask again
@@ -207,7 +216,7 @@ def test_generic_rosbag2_mcap_offset_filter_remap_loop(tmp_path, ros_env):
     proc = _player(ros_env, tmp_path, bag_dir, rate_factor=10.0, start_offset_s=offset_s, loop="true",
                    exclude='["^/x$"]', remap='["/chatter:=/talk"]')
     try:
-        probe.start()
+        probe.start(published=["/talk"])
         end = time.monotonic() + 30
         while len(probe.got["/talk"]) < 3 * len(kept):
             assert proc.poll() is None, (tmp_path / "player.log").read_text()
