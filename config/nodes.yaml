@@ -1,0 +1,214 @@
+# Default parameters of every rfgun_ros node (generated: python -m rfgun_ros.nodes.defaults;
+# test/nodes/test_nodes_defaults.py checks it against the nodes' declarations). Each value is
+# the node's declared default; the comment above it is its description: unit, meaning and
+# the reason for the default. Use with  --ros-args --params-file config/nodes.yaml  and
+# override per run with -p (e.g. plant_sim scenario:=short, mcap_recorder output:=run.mcap).
+# Read-only parameters (marked) can only be set at start.
+
+plant_sim:
+  ros__parameters:
+    # scenario name (config/scenarios) or YAML path [read-only]
+    scenario: "default"
+    # plant parameter YAML of the controller's model ('' = scenario's); the true plant applies the
+    # scenario's mismatch to it [read-only]
+    plant_params_file: ""
+    # lockstep (as fast as the graph) or realtime (wall clock) [read-only]
+    mode: "lockstep"
+    # real-time mode: plant seconds per wall second (1 = real time)
+    rate_factor: 1.0
+    # RK4 step in s (divides the control period) [read-only]
+    integration_step_s: 0.5
+    # wait for (lockstep) or expect (realtime) a valve command each tick
+    require_controller: true
+    # take P_for from llrf_emulator; false: the scenario's nominal power
+    require_llrf: true
+    # lockstep: wall s without an answer before a warning and a re-send
+    answer_timeout_s: 5.0
+    # start when the answering nodes are present; false: wait for ~/start
+    autostart: true
+    # plant s between diagnostics messages
+    diagnostics_period_s: 10.0
+    # sensor-noise seed (-1 = the scenario's)
+    seed: -1
+    # write publish counts and run figures here (JSON) at exit
+    stats_file: ""
+    # wall s to keep publishers alive after the last tick
+    linger_s: 1.0
+    # name of the only node whose valve commands are applied ('' = the single publisher on the valve
+    # topic when the plant starts) [read-only]
+    controller_node: ""
+    # plant s: the held command is the mean of the valid commands applied over this window before
+    # the loss (0 = the last command as it was)
+    hold_average_s: 10.0
+    # plant s the last valid valve command is held without a new one, then the valve goes to
+    # safe_valve
+    command_hold_s: 30.0
+    # valve fraction applied after command_hold_s without a valid command (-1 = the scenario's trim
+    # valve)
+    safe_valve: -1.0
+    # lockstep: wall s without an answer after which an answering node still in the graph is treated
+    # as lost
+    lost_timeout_s: 30.0
+    # lockstep: wall s per tick while an answering node is lost
+    lost_tick_period_s: 0.05
+    # injected sensor faults 'sensor:kind:start_s:end_s;...', kind in nan|inf|range|frozen|dropout
+    # (plant s; tests and drills) [read-only]
+    sensor_faults: ""
+    # largest change of the applied valve per tick, fraction of the stroke (the drive's slew limit;
+    # 0 = none): one tick of a garbage command of 1.0 would collapse the gun (docs/faults.md) [read-
+    # only]
+    max_valve_step: 0.05
+    # injected valve faults 'stuck:start_s:end_s;...' (stuck_hidden: the readback shows the
+    # command): the valve keeps its position (plant s; tests and drills) [read-only]
+    valve_faults: ""
+
+llrf_emulator:
+  ros__parameters:
+    # scenario name or YAML path (RF power profile, trips) [read-only]
+    scenario: "default"
+    # LLRF model: '' = the scenario's, 'fit' (eq. 40) or 'amplitude_loop' [read-only]
+    model: ""
+    # plant s between diagnostics messages
+    diagnostics_period_s: 10.0
+    # write publish counts here (JSON) at exit
+    stats_file: ""
+
+pid_controller:
+  ros__parameters:
+    # lowest physical temperature reading in degC (below: rejected)
+    sensor_min_degC: -50.0
+    # highest physical temperature reading in degC (above: rejected)
+    sensor_max_degC: 200.0
+    # identical readings of a noisy sensor in a row that mark it frozen (0 = off)
+    frozen_ticks: 30
+    # wall s to wait for the missing sensors of a tick once set point and actuators are in; then
+    # they count as a dropout
+    sensor_wait_s: 1.0
+    # plant s a sensor may stay bad before the diagnostic goes to WARN
+    sensor_warn_s: 3.0
+    # plant s a sensor may stay bad before the diagnostic goes to ERROR
+    sensor_error_s: 20.0
+    # valve fraction: |command of tick k-1 - applied readback at tick k| above this is a mismatch
+    valve_mismatch_tol: 1.0e-05
+    # consecutive mismatches that report the valve as not following (WARN)
+    valve_mismatch_ticks: 5
+    # plant s: while T_g is lost the command is the mean of this window's commands (0 = the applied
+    # valve)
+    hold_average_s: 10.0
+    # proportional gain, valve fraction per K of T_g - T_g,SP
+    kp_per_K: 1.5
+    # integral time in s
+    ti_s: 10.0
+    # derivative time in s (0 = PI)
+    td_s: 4.0
+    # derivative filter N (T_d/N lag)
+    derivative_filter_n: 10.0
+    # anti-windup back-calculation time in s
+    tracking_time_s: 20.0
+    # lowest valve command (fraction)
+    u_min: 0.0
+    # highest valve command (fraction)
+    u_max: 1.0
+    # control period in s (the plant's tick)
+    period_s: 1.0
+    # PID tuning YAML (rfgun_ros/pid/1); '' = the gain parameters above. Given, its gains replace
+    # the gain parameters at start [read-only]
+    tuning_file: ""
+    # plant s between diagnostics messages
+    diagnostics_period_s: 10.0
+    # write publish counts here (JSON) at exit
+    stats_file: ""
+
+mpc_controller:
+  ros__parameters:
+    # lowest physical temperature reading in degC (below: rejected)
+    sensor_min_degC: -50.0
+    # highest physical temperature reading in degC (above: rejected)
+    sensor_max_degC: 200.0
+    # identical readings of a noisy sensor in a row that mark it frozen (0 = off)
+    frozen_ticks: 30
+    # wall s to wait for the missing sensors of a tick once set point and actuators are in; then
+    # they count as a dropout
+    sensor_wait_s: 1.0
+    # plant s a sensor may stay bad before the diagnostic goes to WARN
+    sensor_warn_s: 3.0
+    # plant s a sensor may stay bad before the diagnostic goes to ERROR
+    sensor_error_s: 20.0
+    # valve fraction: |command of tick k-1 - applied readback at tick k| above this is a mismatch
+    valve_mismatch_tol: 1.0e-05
+    # consecutive mismatches that report the valve as not following (WARN)
+    valve_mismatch_ticks: 5
+    # plant s: while T_g is lost the command is the mean of this window's commands (0 = the applied
+    # valve)
+    hold_average_s: 10.0
+    # MPC tuning YAML ('' = shipped config/mpc.yaml) [read-only]
+    tuning_file: ""
+    # '' = the tuning file's, or one of paper, offset_free, offset_free_ff [read-only]
+    variant: ""
+    # plant parameter YAML of the controller's model ('' = the scenario's parameter file, or the
+    # nominal one) [read-only]
+    model_params_file: ""
+    # scenario whose parameter file is the model ('' = nominal) [read-only]
+    scenario: ""
+    # OSQP run-time limit per solve in wall s (0 = none); a time-out counts as a failed solve [read-
+    # only]
+    solver_time_limit_s: 0.0
+    # plant s between diagnostics messages
+    diagnostics_period_s: 10.0
+    # write publish counts here (JSON) at exit
+    stats_file: ""
+
+mcap_recorder:
+  ros__parameters:
+    # bag file to write (.mcap); must not exist [read-only]
+    output: ""
+    # regular expressions of topics to record (any match)
+    include: [".*"]
+    # regular expressions of topics to skip
+    exclude: ["^/parameter_events$"]
+    # wall s between topic discovery passes
+    discovery_period_s: 0.1
+    # chunk compression: zstd, lz4 or none [read-only]
+    compression: "zstd"
+    # chunk size in bytes [read-only]
+    chunk_size: 1048576
+    # wall s between diagnostics messages
+    diagnostics_period_s: 5.0
+    # write per-topic recorded counts here (JSON) at exit
+    stats_file: ""
+    # wall s the node stays up after a write error (its ERROR diagnostic reaches the graph), then it
+    # exits with code 1
+    error_linger_s: 1.0
+
+mcap_player:
+  ros__parameters:
+    # MCAP bag to replay (or a rosbag2 directory holding one .mcap) [read-only]
+    bag: ""
+    # log-time seconds per wall second (1 = as recorded) [read-only]
+    rate_factor: 1.0
+    # skip this many s of log time from the bag's start [read-only]
+    start_offset_s: 0.0
+    # start again at start_offset_s after the end [read-only]
+    loop: false
+    # regular expressions of topics to replay (any match) [read-only]
+    include: [".*"]
+    # regular expressions of topics not to replay [read-only]
+    exclude: ["^/rosout$", "^/parameter_events$"]
+    # topic remappings '/from:=/to' [read-only]
+    remap: [""]
+    # publish /clock from the log time when the bag's /clock is not replayed [read-only]
+    publish_clock: true
+    # start after delay_s; false: wait for ~/start [read-only]
+    autostart: true
+    # autostart: wall s to wait before the first message [read-only]
+    delay_s: 0.0
+    # wall s between schedule checks (timing resolution) [read-only]
+    poll_period_s: 0.002
+    # wall s to wait at the end until subscribers acknowledged everything
+    ack_timeout_s: 30.0
+    # wall s to keep publishers alive after the last message
+    linger_s: 1.0
+    # wall s between diagnostics messages
+    diagnostics_period_s: 5.0
+    # write per-topic published counts here (JSON) at exit
+    stats_file: ""
