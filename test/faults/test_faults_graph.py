@@ -152,6 +152,29 @@ def _finish(la: Launcher, probe: Probe, timeout_s=WALL_LIMIT_S) -> None:
     la.stop(["mcap_recorder"])
 
 
+def _run_to_end(la: Launcher, ros_env, controller: str | None) -> None:
+    """Start the plant once the graph is connected, wait for the end, stop every node."""
+    probe = Probe(ros_env)
+    try:
+        _wait_recorder_ready(probe, controller)
+        probe.start_plant()
+        _finish(la, probe)
+    finally:
+        probe.close()
+        la.stop()
+
+
+def _status_levels(bag: Path, name: str) -> dict[int, tuple[int, str]]:
+    """{plant s (whole): (level, message)} of the DiagnosticStatus ``name`` in the bag."""
+    out: dict[int, tuple[int, str]] = {}
+    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
+        for st in msg.status:
+            if st.name == name:
+                lv = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+                out[topics.stamp_to_ns(msg.header.stamp) // 1_000_000_000] = (lv, st.message)
+    return out
+
+
 def _by_stamp(bag: Path, topic: str, field: str | None = None) -> dict[int, float]:
     """{stamp ns: value} of a topic in the bag (first message per stamp: re-sends are repeats)."""
     out: dict[int, float] = {}
@@ -465,14 +488,7 @@ def test_sensor_faults_on_t_g(tmp_path, ros_env):
     la, bag = _graph(tmp_path, ros_env, scn, {"controller_node": "pid_controller", "sensor_faults": faults},
                      "pid_controller")
     doc = yaml.safe_load((tmp_path / "params.yaml").read_text())
-    probe = Probe(ros_env)
-    try:
-        _wait_recorder_ready(probe, "pid_controller")
-        probe.start_plant()
-        _finish(la, probe)
-    finally:
-        probe.close()
-        la.stop()
+    _run_to_end(la, ros_env, "pid_controller")
     assert doc["pid_controller"]["ros__parameters"]["use_sim_time"] is True
     stats = json.loads((tmp_path / "controller.json").read_text())
     frozen_ticks, warn_s, error_s = 10, 3.0, 20.0
@@ -504,12 +520,7 @@ def test_sensor_faults_on_t_g(tmp_path, ros_env):
         # PID's first output equals its reset valve exactly
         assert c[b] == pytest.approx(c[a], abs=1e-12)
     # diagnostics of the controller's sensors: WARN, then ERROR in the frozen episode, OK at the end
-    levels = {}
-    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
-        for st in msg.status:
-            if st.name == "rfgun/pid_controller/sensors":
-                lv = st.level[0] if isinstance(st.level, bytes) else int(st.level)
-                levels[topics.stamp_to_ns(msg.header.stamp) // 1_000_000_000] = lv
+    levels = {k: lv for k, (lv, _m) in _status_levels(bag, "rfgun/pid_controller/sensors").items()}
     k0 = 60 + frozen_ticks - 1
     assert levels.get(k0 + int(warn_s)) == 1 and levels.get(k0 + int(error_s)) == 2, levels
     assert all(lv == 2 for k, lv in levels.items() if k0 + error_s <= k < 100)
@@ -729,14 +740,7 @@ def test_stuck_valve_is_reported(tmp_path, ros_env):
     scn = _scenario(tmp_path, n, "stuck")
     la, bag = _graph(tmp_path, ros_env, scn, {"controller_node": "pid_controller", "valve_faults": "stuck:40:70"},
                      "pid_controller", {"kp_per_K": 0.5, "ti_s": 20.0, "td_s": 0.0})
-    probe = Probe(ros_env)
-    try:
-        _wait_recorder_ready(probe, "pid_controller")
-        probe.start_plant()
-        _finish(la, probe)
-    finally:
-        probe.close()
-        la.stop()
+    _run_to_end(la, ros_env, "pid_controller")
     st = json.loads((tmp_path / "plant.json").read_text())
     assert [(k, e) for k, e, _d in st["events"]] == [(40, "valve_stuck"), (70, "valve_free")]
     stamps, truth, act, applied = _series(bag, n)
@@ -747,12 +751,7 @@ def test_stuck_valve_is_reported(tmp_path, ros_env):
     assert bad and set(bad) <= set(range(41, 71)) and len(bad) >= 20, bad
     stats = json.loads((tmp_path / "controller.json").read_text())
     assert stats["valve_mismatch_ticks"] == len(bad)
-    levels = {}
-    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
-        for s in msg.status:
-            if s.name == "rfgun/pid_controller/valve":
-                lv = s.level[0] if isinstance(s.level, bytes) else int(s.level)
-                levels[topics.stamp_to_ns(msg.header.stamp) // 1_000_000_000] = (lv, s.message)
+    levels = _status_levels(bag, "rfgun/pid_controller/valve")
     warn = [k for k, (lv, _m) in levels.items() if lv == 1]
     assert warn and 45 <= min(warn) <= 70, levels
     assert levels[max(levels)][0] == 0 and max(levels) >= 71, levels
@@ -780,14 +779,7 @@ def test_mpc_water_sensor_faults_and_hidden_stuck_valve(tmp_path, ros_env):
                                               "sensor_faults": "t_1:dropout:60:90;t_4:nan:100:110",
                                               "valve_faults": "stuck_hidden:130:200"},
                      "mpc_controller", {"diagnostics_period_s": 5.0})
-    probe = Probe(ros_env)
-    try:
-        _wait_recorder_ready(probe, "mpc_controller")
-        probe.start_plant()
-        _finish(la, probe)
-    finally:
-        probe.close()
-        la.stop()
+    _run_to_end(la, ros_env, "mpc_controller")
     st = json.loads((tmp_path / "plant.json").read_text())
     assert st["ticks"] == n
     assert [(k, e) for k, e, _d in st["events"] if e.startswith("valve_stuck")] == [(130, "valve_stuck_hidden")]
@@ -799,12 +791,7 @@ def test_mpc_water_sensor_faults_and_hidden_stuck_valve(tmp_path, ros_env):
     dev = [abs(truth[k * 1_000_000_000] - sp) for k in range(130)]
     assert max(dev) < 2e-3, f"max |T_g - SP| before the valve sticks: {max(dev) * 1e3:.2f} mK"
     # the residual diagnostics: OK until the valve sticks, WARN within 15 s of the step
-    levels = []
-    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
-        for s in msg.status:
-            if s.name == "rfgun/mpc_controller/model":
-                lv = s.level[0] if isinstance(s.level, bytes) else int(s.level)
-                levels.append((topics.stamp_to_ns(msg.header.stamp) / 1e9, lv))
+    levels = [(float(t), lv) for t, (lv, _m) in sorted(_status_levels(bag, "rfgun/mpc_controller/model").items())]
     assert levels and all(lv == 0 for t, lv in levels if t < 130.0), levels
     warn = [t for t, lv in levels if lv == 1]
     assert warn and 130.0 < min(warn) <= 165.0, levels
