@@ -95,6 +95,17 @@ class Launcher:
             except subprocess.TimeoutExpired:
                 pass
 
+    def stop_recorder_last(self) -> None:
+        """Stop every node, the recorder (``mcap_recorder``) last so that it gets everything."""
+        self.stop([p.name for p in self.procs if p.name != "mcap_recorder"])
+        self.stop(["mcap_recorder"])
+
+    def report_died(self, prog: str, failed: list[NodeProcess]) -> None:
+        """One message per node that died, with the last lines of its log (stderr)."""
+        for p in failed:
+            print(f"{prog}: node {p.name} died (exit code {p.proc.returncode}); last lines of {p.log_path}:\n"
+                  f"{self.tail(p)}", file=sys.stderr)
+
     def tail(self, p: NodeProcess, lines: int = 15) -> str:
         try:
             text = p.log_path.read_text(errors="replace").splitlines()

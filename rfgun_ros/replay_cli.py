@@ -317,12 +317,9 @@ def run_replay(args) -> int:
     finally:
         if watcher is not None:
             watcher.close()
-        launcher.stop([p.name for p in launcher.procs if p.name != "mcap_recorder"])
-        launcher.stop(["mcap_recorder"])  # the recorder last, so it gets everything
+        launcher.stop_recorder_last()
     wall = time.monotonic() - t0
-    for p in failed:
-        print(f"rfgun replay: node {p.name} died (exit code {p.proc.returncode}); last lines of {p.log_path}:\n"
-              f"{launcher.tail(p)}", file=sys.stderr)
+    launcher.report_died("rfgun replay", failed)
     if not out.exists():
         print("rfgun replay: no bag was written", file=sys.stderr)
         return 1

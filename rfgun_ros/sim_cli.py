@@ -194,13 +194,9 @@ def run_sim(args) -> int:
     finally:
         if watcher is not None:
             watcher.close()
-        order = [p.name for p in launcher.procs if p.name != "mcap_recorder"]
-        launcher.stop(order)           # controller, LLRF, plant first ...
-        launcher.stop(["mcap_recorder"])  # ... the recorder last, so it gets everything
+        launcher.stop_recorder_last()
     wall = time.monotonic() - t0
-    for p in failed:
-        print(f"rfgun sim: node {p.name} died (exit code {p.proc.returncode}); last lines of {p.log_path}:\n"
-              f"{launcher.tail(p)}", file=sys.stderr)
+    launcher.report_died("rfgun sim", failed)
     if not bag.exists():
         print("rfgun sim: no bag was written", file=sys.stderr)
         return 1
