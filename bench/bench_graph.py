@@ -2,6 +2,11 @@
 time: real-time factor and wall time per tick (one lockstep round trip plant -> LLRF and
 controller -> plant, plus the plant step), against a baseline in the same run: the same loop
 in one process (rfgun_ros.loop.run_closed_loop, identical ticks), which has no messaging.
+Where the time goes: the CPU time of every node process per tick (from the nodes' stats files,
+start-up included) and the messages each published per tick. The graph is CPU-bound: on 2 cores
+the CPU per tick of all nodes is about twice the wall time per tick (2026-12-13: 7.1 ms CPU, 3.5
+ms wall; the LLRF emulator spends 1.1 ms on ~4 callbacks and 1 message: rclpy's executor, not the
+physics, is the cost), so 1000x (1 ms per tick) would need ~3.5x less CPU per message.
 
     .venv/bin/python bench/bench_graph.py [--controller pid|mpc] [--hours 1]
 """
@@ -62,8 +67,27 @@ def main() -> int:
            "inprocess_wall_s": inproc, "inprocess_rtf": dur / inproc, "inprocess_ms_per_tick": 1e3 * inproc / n,
            "messaging_overhead_ms_per_tick": 1e3 * (loop_wall - inproc) / n,
            "ratio_graph_over_inprocess": loop_wall / inproc}
+    # where the time goes: CPU of each node process (its stats file, written at exit) per tick;
+    # the 2 cores are shared by all of them
+    cpu = {}
+    for f in sorted((tmp / "run").glob("*.stats.json")):
+        doc = json.loads(f.read_text())
+        if "cpu_s" in doc:
+            cpu[doc["node"]] = round(1e3 * doc["cpu_s"] / n, 3)
+    out["cpu_ms_per_tick"] = cpu
+    out["cpu_ms_per_tick_total"] = round(sum(cpu.values()), 3)
+    out["published_per_tick"] = {doc_node: round(c / n, 2) for doc_node, c in _published(tmp / "run").items()}
     print(json.dumps(out, indent=1))
     return 0
+
+
+def _published(run: Path) -> dict[str, float]:
+    """Messages each node published over the run (all topics)."""
+    out = {}
+    for f in sorted(run.glob("*.stats.json")):
+        doc = json.loads(f.read_text())
+        out[doc["node"]] = sum(doc.get("published", {}).values())
+    return out
 
 
 if __name__ == "__main__":

@@ -127,7 +127,9 @@ class ParamNode(Node):
         """Write the publish counts (and ``extra``) as JSON to ``path`` (no-op if empty)."""
         if not path:
             return
-        doc = {"node": self.get_name(), "published": dict(self._counts), **(extra or {})}
+        # cpu_s: this process's CPU time (user + system, all threads incl. the DDS ones), s
+        doc = {"node": self.get_name(), "published": dict(self._counts), "cpu_s": time.process_time(),
+               **(extra or {})}
         tmp = Path(path).with_suffix(".tmp")
         tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
         os.replace(tmp, path)
