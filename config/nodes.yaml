@@ -153,6 +153,9 @@ mpc_controller:
     # OSQP run-time limit per solve in wall s (0 = none); a time-out counts as a failed solve [read-
     # only]
     solver_time_limit_s: 0.0
+    # injected solver time-outs 'start_s:end_s;...' (plant s; tests and drills): in these windows
+    # OSQP gets a 1 ns run-time limit, so every solve fails [read-only]
+    solver_faults: ""
     # plant s between diagnostics messages
     diagnostics_period_s: 10.0
     # write publish counts here (JSON) at exit

@@ -81,6 +81,9 @@ def prediction_matrices(A: np.ndarray, B: np.ndarray, B_w: np.ndarray, cz: np.nd
     return phi, s, gw, theta
 
 
+OSQP_NO_TIME_LIMIT_S = 1e10      # OSQP's default time_limit: no limit
+
+
 @dataclass
 class CondensedQp:
     """The condensed MPC QP of one model, set up once in OSQP (see module doc for the units)."""
@@ -216,6 +219,11 @@ class MpcController:
                           polishing=config.polishing, **({"time_limit": float(time_limit_s)} if time_limit_s > 0 else {})))
         self.last_info = MpcInfo()
         self.reset(self.u_op)
+
+    def set_time_limit(self, time_limit_s: float) -> None:
+        """OSQP's run-time limit per solve from now on (s; <= 0: none). A solve that reaches it
+        counts as failed (the shifted plan, then a hold)."""
+        self.qp.solver.update_settings(time_limit=float(time_limit_s) if time_limit_s > 0 else OSQP_NO_TIME_LIMIT_S)
 
     # ---- protocol -----------------------------------------------------------------------------
     def reset(self, valve: float) -> None:

@@ -424,6 +424,7 @@ class ControllerNode(ParamNode):
                 self.get_logger().warning(f"t = {m.t_s:.1f} s: T_g valid again; resuming from valve "
                                           f"{m.valve_applied:.5f}")
             self.holding = False
+            self.before_update(m)
             cmd = float(self.controller.update(m))
             if not math.isfinite(cmd):       # never publish garbage: hold instead (counted)
                 self.bad_inputs += 1
@@ -503,6 +504,9 @@ class ControllerNode(ParamNode):
 
     def make_controller(self):
         raise NotImplementedError
+
+    def before_update(self, m) -> None:
+        """Hook: called with the validated measurement just before the controller is stepped."""
 
     def after_update(self, t_ns: int, m, cmd: float) -> None:
         """Hook for diagnostics and extra topics."""

@@ -22,10 +22,42 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from rfgun_ros import topics
 from rfgun_ros.control.config import VARIANTS, load_mpc_config
 from rfgun_ros.control.mpc import MpcController
+from rfgun_ros.errors import ConfigError
 from rfgun_ros.model.parameters import load_nominal, load_plant_params
 from rfgun_ros.nodes.common import (ERROR, OK, WARN, ControllerNode, MeasurementAssembler, Param, nonneg, one_of,
                                    positive, run)
 from rfgun_ros.scenario import load_scenario
+
+
+INJECTED_TIME_LIMIT_S = 1e-9   # a solver time-out on every solve (solver_faults windows)
+
+
+def parse_solver_faults(text: str) -> list[tuple[float, float]]:
+    """``"60:70; 300:305"`` -> [(start_s, end_s)] (plant s, start_s <= t < end_s); ConfigError
+    naming the entry."""
+    out = []
+    for item in (x.strip() for x in text.split(";")):
+        if not item:
+            continue
+        parts = item.split(":")
+        try:
+            t0, t1 = (float(x) for x in parts) if len(parts) == 2 else (math.nan, math.nan)
+        except ValueError:
+            t0 = t1 = math.nan
+        if not (math.isfinite(t0) and math.isfinite(t1) and 0 <= t0 < t1):
+            raise ConfigError(f"solver_faults entry {item!r}: expected start_s:end_s with 0 <= start_s < end_s (s)")
+        out.append((t0, t1))
+    return out
+
+
+def _solver_faults_error(v) -> str | None:
+    if not isinstance(v, str):
+        return "expected a string start_s:end_s[;...]"
+    try:
+        parse_solver_faults(v)
+    except ConfigError as exc:
+        return str(exc)
+    return None
 
 
 class MpcControllerNode(ControllerNode):
@@ -39,6 +71,9 @@ class MpcControllerNode(ControllerNode):
         "scenario": Param("", "scenario whose parameter file is the model ('' = nominal)", read_only=True),
         "solver_time_limit_s": Param(0.0, "OSQP run-time limit per solve in wall s (0 = none); a time-out "
                                      "counts as a failed solve", nonneg, read_only=True),
+        "solver_faults": Param("", "injected solver time-outs 'start_s:end_s;...' (plant s; tests and drills): "
+                               "in these windows OSQP gets a 1 ns run-time limit, so every solve fails",
+                               lambda v: _solver_faults_error(v), read_only=True),
         "diagnostics_period_s": Param(10.0, "plant s between diagnostics messages", positive),
         "stats_file": Param("", "write publish counts here (JSON) at exit"),
     }
@@ -58,6 +93,8 @@ class MpcControllerNode(ControllerNode):
         # subscribed in every variant (the documented graph); only offset_free_ff waits for it
         self.create_subscription(JointState, topics.FORWARD_POWER, self._on_llrf,
                                  topics.topic_qos(topics.FORWARD_POWER))
+        self.solver_faults = parse_solver_faults(self.p("solver_faults"))
+        self.injecting = False
         self.residual_alarm = False
         self.residual_alarm_ticks = 0
         self.residual_first_alarm_s: float | None = None
@@ -75,6 +112,15 @@ class MpcControllerNode(ControllerNode):
 
     def make_controller(self):
         return MpcController(self.cfg, self.model_params, time_limit_s=self.p("solver_time_limit_s"))
+
+    def before_update(self, m) -> None:
+        """Injected solver faults: OSQP's time limit for the windows of ``solver_faults``."""
+        if not self.solver_faults:
+            return
+        inject = any(t0 <= m.t_s < t1 for t0, t1 in self.solver_faults)
+        if inject != self.injecting:
+            self.controller.set_time_limit(INJECTED_TIME_LIMIT_S if inject else self.p("solver_time_limit_s"))
+            self.injecting = inject
 
     def after_update(self, t_ns, m, cmd) -> None:
         info = self.controller.last_info

@@ -166,13 +166,7 @@ def _run_to_end(la: Launcher, ros_env, controller: str | None) -> None:
 
 def _status_levels(bag: Path, name: str) -> dict[int, tuple[int, str]]:
     """{plant s (whole): (level, message)} of the DiagnosticStatus ``name`` in the bag."""
-    out: dict[int, tuple[int, str]] = {}
-    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
-        for st in msg.status:
-            if st.name == name:
-                lv = st.level[0] if isinstance(st.level, bytes) else int(st.level)
-                out[topics.stamp_to_ns(msg.header.stamp) // 1_000_000_000] = (lv, st.message)
-    return out
+    return {t_ns // 1_000_000_000: (lv, text) for t_ns, lv, text, _v in _diags(bag, name)}
 
 
 def _by_stamp(bag: Path, topic: str, field: str | None = None) -> dict[int, float]:
@@ -189,14 +183,19 @@ def _by_stamp(bag: Path, topic: str, field: str | None = None) -> dict[int, floa
     return out
 
 
-def _plant_diags(bag: Path) -> list[tuple[int, int, str, dict]]:
+def _diags(bag: Path, name: str) -> list[tuple[int, int, str, dict]]:
+    """(stamp ns, level, message, {key: value}) of every DiagnosticStatus ``name`` in the bag."""
     out = []
     for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
         for st in msg.status:
-            if st.name == "rfgun/plant_sim":
+            if st.name == name:
                 out.append((topics.stamp_to_ns(msg.header.stamp), st.level[0] if isinstance(st.level, bytes)
                             else int(st.level), st.message, {kv.key: kv.value for kv in st.values}))
     return out
+
+
+def _plant_diags(bag: Path) -> list[tuple[int, int, str, dict]]:
+    return _diags(bag, "rfgun/plant_sim")
 
 
 def _replay_truth(scn: Path, valve_applied: list[float], p_for: list[float]) -> np.ndarray:
@@ -802,3 +801,46 @@ def test_mpc_water_sensor_faults_and_hidden_stuck_valve(tmp_path, ros_env):
              peak_mK_sensor_faults=max(dev) * 1e3, detect_s_after_stick=stats["residual_first_alarm_s"] - 130.0,
              detect_s_after_step=stats["residual_first_alarm_s"] - 150.0, peak_mK_stuck=max(full[130:]),
              messages_lost=_messages_lost(tmp_path, bag))
+
+
+def test_mpc_solver_timeouts_use_the_shifted_plan_then_hold(tmp_path, ros_env):
+    """Solver failure in the running graph: the MPC node's `solver_faults` window 150-160 s gives
+    OSQP a 1 ns time limit (a real OSQP time-out on every solve), right after a +0.5 K cold-water
+    step at 140 s when the plan has real moves. Every solve of the window fails (counted exactly);
+    the first H_u - 1 commands are the shifted plan, then the applied valve is held; the node
+    reports ERROR "solver failed" during the window and OK after it; control resumes and the gun
+    stays inside +-10 mK."""
+    from rfgun_ros.control.config import load_mpc_config
+    n = 240
+    doc = {"format": "rfgun_ros/scenario/1", "name": "solver", "duration_s": n, "control_period_s": 1.0,
+           "seed": 13, "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
+           "cold_water_degC": [{"type": "constant", "value": 40.0},
+                               {"type": "step", "time_s": 140, "amplitude": 0.5}]}
+    scn = tmp_path / "solver.yaml"
+    scn.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    la, bag = _graph(tmp_path, ros_env, scn, {"controller_node": "mpc_controller"}, "mpc_controller",
+                     {"solver_faults": "150:160", "diagnostics_period_s": 5.0})
+    _run_to_end(la, ros_env, "mpc_controller")
+    hu = load_mpc_config().control_horizon
+    stamps, truth, act, applied = _series(bag, n)
+    cmds = _by_stamp(bag, topics.VALVE_COMMAND, topics.VALVE_JOINT)
+    c = [cmds[s] for s in stamps]
+    # hold: from the H_u-th failed solve on, the command is the applied valve (readback at t_k)
+    for k in range(150 + hu - 1, 160):
+        assert c[k] == act[k], (k, c[k], act[k])
+    # shifted plan: the commands before are moves of the last plan, not holds
+    assert any(c[k] != act[k] for k in range(150, 150 + hu - 1)), [(c[k], act[k]) for k in range(150, 160)]
+    levels = _status_levels(bag, "rfgun/mpc_controller")
+    window = {k: v for k, v in levels.items() if 150 <= k < 160}
+    assert window and all(lv == 2 and "solver failed" in msg for lv, msg in window.values()), levels
+    assert {msg for lv, msg in window.values()} >= {"solver failed: hold"}, window
+    assert levels[max(levels)][0] == 0 and max(levels) >= 160, levels
+    # the failure count in the last diagnostics equals the window's ticks
+    fails = [d for d in _diags(bag, "rfgun/mpc_controller") if d[0] >= 160 * 1_000_000_000]
+    assert fails and int(fails[-1][3]["failures"]) == 10, fails[-1]
+    sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
+    dev = np.abs(np.array(truth) - sp)
+    assert np.max(dev) < 10e-3, f"max |T_g - SP| = {np.max(dev) * 1e3:.2f} mK"
+    _figures("mpc_solver_timeouts", fault="MPC: OSQP time-out on every solve for 10 s after a +0.5 K cold-water step",
+             peak_mK=float(np.max(dev) * 1e3), detect="same tick (solver status)", failures=10,
+             shifted_plan_ticks=hu - 1, messages_lost=_messages_lost(tmp_path, bag))
