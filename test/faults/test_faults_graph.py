@@ -102,7 +102,8 @@ CONTROLLER_FAULT_PARAMS = {"frozen_ticks": 10, "sensor_wait_s": 0.1, "sensor_war
 
 
 def _graph(tmp_path, ros_env, scn: Path, plant_extra: dict, controller: str | None,
-           controller_extra: dict | None = None, controller_remaps: dict | None = None):
+           controller_extra: dict | None = None, controller_remaps: dict | None = None,
+           llrf_remaps: dict | None = None):
     bag = tmp_path / "run.mcap"
     params = {
         "mcap_recorder": {"output": str(bag), "use_sim_time": True},
@@ -119,7 +120,7 @@ def _graph(tmp_path, ros_env, scn: Path, plant_extra: dict, controller: str | No
     write_params(pf, params)
     la = Launcher(tmp_path, ros_env, pf)
     la.start("mcap_recorder", "rfgun_ros.nodes.mcap_recorder")
-    la.start("llrf_emulator", "rfgun_ros.nodes.llrf_emulator")
+    la.start("llrf_emulator", "rfgun_ros.nodes.llrf_emulator", remaps=llrf_remaps)
     if controller:
         la.start(controller, f"rfgun_ros.nodes.{controller}", remaps=controller_remaps)
     la.start("plant_sim", "rfgun_ros.nodes.plant_sim")
@@ -844,3 +845,64 @@ def test_mpc_solver_timeouts_use_the_shifted_plan_then_hold(tmp_path, ros_env):
     _figures("mpc_solver_timeouts", fault="MPC: OSQP time-out on every solve for 10 s after a +0.5 K cold-water step",
              peak_mK=float(np.max(dev) * 1e3), detect="same tick (solver status)", failures=10,
              shifted_plan_ticks=hu - 1, messages_lost=_messages_lost(tmp_path, bag))
+
+
+LLRF_POWER = "/fault_test/llrf_power"
+
+
+def test_bad_forward_power_rejected_and_held(tmp_path, ros_env):
+    """Forward power answers that are NaN, +-inf or negative: the plant rejects each one (counted
+    exactly), applies the last valid power for that tick, and flags it (WARN). Injected by a relay
+    (the test's node) between the LLRF emulator (remapped to LLRF_POWER) and the plant; the
+    recorded true T_g equals the true plant re-simulated with the applied valves and the powers
+    the rules give, exactly."""
+    n = 60
+    scn = _scenario(tmp_path, n, "pfor")
+    la, bag = _graph(tmp_path, ros_env, scn, {"controller_node": "pid_controller"}, "pid_controller",
+                     {"kp_per_K": 0.5, "ti_s": 20.0, "td_s": 0.0},
+                     llrf_remaps={topics.FORWARD_POWER: LLRF_POWER})
+    bad = {20: math.nan, 21: math.inf, 30: -5.0, 40: -math.inf}
+    probe = Probe(ros_env, "llrf_relay")
+    qos = topics.topic_qos(topics.FORWARD_POWER)
+    pub = probe.node.create_publisher(probe.JointState, topics.FORWARD_POWER, qos)
+    relayed: dict[int, float] = {}
+
+    def relay(msg) -> None:
+        t_ns = topics.stamp_to_ns(msg.header.stamp)
+        k = t_ns // 1_000_000_000
+        p = topics.joint_value(msg, topics.FORWARD_POWER_JOINT)
+        p = bad.get(k, p)
+        relayed.setdefault(k, p)
+        pub.publish(topics.joint_state(t_ns, [topics.FORWARD_POWER_JOINT, topics.CAVITY_POWER_JOINT],
+                                       [p, topics.joint_value(msg, topics.CAVITY_POWER_JOINT)]))
+    sub = probe.node.create_subscription(probe.JointState, LLRF_POWER, relay, qos)
+    try:
+        _wait_recorder_ready(probe, "pid_controller")
+        probe.wait_for(lambda: sub.get_publisher_count() >= 1 and pub.get_subscription_count() >= 2, 20.0,
+                       "relay matched")
+        probe.start_plant()
+        _finish(la, probe)
+    finally:
+        probe.close()
+        la.stop()
+    st = json.loads((tmp_path / "plant.json").read_text())
+    assert st["ticks"] == n and sorted(k for k in relayed if k in bad) == sorted(bad)
+    assert st["faults"]["rejected_forward_power"] == len(bad)
+    assert [k for k, e, _d in st["events"] if e == "rejected_forward_power"] == sorted(bad)
+    # the rule: a rejected answer keeps the last valid power applied
+    held, last = [], None
+    for k in range(n):
+        p = relayed[k]
+        if math.isfinite(p) and p >= 0.0:
+            last = p
+        held.append(last)
+    stamps, truth, act, applied = _series(bag, n)
+    np.testing.assert_array_equal(truth, _replay_truth(scn, list(applied) + [applied[-1]], held))
+    diags = [d for d in _plant_diags(bag) if d[0] > 20 * 1_000_000_000]   # (published at the start of a tick)
+    assert diags and all(d[1] >= 1 for d in diags) and int(diags[-1][3]["rejected_forward_power"]) == len(bad)
+    sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
+    dev = np.abs(np.array(truth) - sp)
+    assert np.max(dev) < 10e-3, f"max |T_g - SP| = {np.max(dev) * 1e3:.2f} mK"
+    _figures("bad_forward_power", fault="forward power NaN, +inf, -5 W, -inf (last valid one held)",
+             peak_mK=float(np.max(dev) * 1e3), detect="same tick (per answer)", rejected=len(bad),
+             messages_lost=_messages_lost(tmp_path, bag))
