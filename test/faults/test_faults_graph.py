@@ -423,7 +423,8 @@ def test_controller_killed_then_restarted(tmp_path, ros_env):
     assert lost and all(d[1] == 2 for d in lost), lost
     assert any("safe valve" in d[2] for d in lost)
     _figures("controller_killed_then_restarted", fault="controller SIGKILL, restart at the safe valve",
-             peak_mK=float(np.max(dev) * 1e3), detect_ticks=k_lost - killed_at[0], hold_ticks=k_safe - k_hold,
+             peak_mK=float(np.max(dev) * 1e3), detect="lost_timeout_s 4 s wall; lockstep waits at the tick in progress",
+             lost_at_tick=k_lost, hold_ticks=k_safe - k_hold,
              safe_ticks=k_ok - k_safe, first_command_jump=abs(float(applied[k_ok]) - safe),
              messages_lost=_messages_lost(tmp_path, bag))
 
@@ -457,6 +458,7 @@ def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
     # (the gun runs away after the loss; the PID's large moves are slew-limited, also events)
     assert [e for _k, e in ev if e != "rate_limited_valve_command"] == ["forward_power_lost"], ev
     k_lost = ev[0][0]
+    assert abs(k_lost - killed_at) <= 2, (k_lost, killed_at)   # lockstep stopped at the tick of the kill
     assert all(k > k_lost for k, e in ev if e == "rate_limited_valve_command"), ev
     stamps, truth, act, applied = _series(bag, n)
     pfor = _by_stamp(bag, topics.FORWARD_POWER, topics.FORWARD_POWER_JOINT)
@@ -471,7 +473,8 @@ def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
     sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
     dev = np.abs(np.array(truth) - sp) * 1e3
     _figures("llrf_lost_holds_forward_power", fault="LLRF emulator SIGKILL (forward power held)",
-             detect_ticks=k_lost - killed_at, peak_mK_before_loss=float(np.max(dev[:k_lost])),
+             detect="lost_timeout_s 4 s wall; lockstep waits at the tick in progress", lost_at_tick=k_lost,
+             peak_mK_before_loss=float(np.max(dev[:k_lost])),
              peak_mK_after_loss=float(np.max(dev[k_lost:])), held_ticks=st["faults"]["held_forward_power_ticks"],
              messages_lost=_messages_lost(tmp_path, bag, ("plant",)))
 
