@@ -57,6 +57,32 @@ def regex_list(v) -> str | None:
     return None
 
 
+def parsed_by(parse: Callable[[str], Any], form: str) -> Callable[[Any], str | None]:
+    """Validator of a string parameter that ``parse`` must accept (its ConfigError is the
+    message); ``form`` describes the expected text, e.g. ``start_s:end_s[;...]``."""
+    def check(v) -> str | None:
+        if not isinstance(v, str):
+            return f"expected a string {form}"
+        try:
+            parse(v)
+        except ConfigError as exc:
+            return str(exc)
+        return None
+    return check
+
+
+def parse_window(item: str, what: str, t0: str, t1: str) -> tuple[float, float]:
+    """``(start_s, end_s)`` of a fault window ``t0``/``t1`` (plant s, 0 <= start < end) of the
+    entry ``item`` of the parameter ``what``; ConfigError naming the entry otherwise."""
+    try:
+        a, b = float(t0), float(t1)
+    except ValueError:
+        raise ConfigError(f"{what} entry {item!r}: start_s/end_s must be numbers in s") from None
+    if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
+        raise ConfigError(f"{what} entry {item!r}: expected 0 <= start_s < end_s (s)")
+    return a, b
+
+
 def one_of(*choices) -> Callable[[Any], str | None]:
     return lambda v: None if v in choices else f"expected one of {list(choices)}"
 

@@ -25,7 +25,7 @@ from rfgun_ros.control.mpc import MpcController
 from rfgun_ros.errors import ConfigError
 from rfgun_ros.model.parameters import load_nominal, load_plant_params
 from rfgun_ros.nodes.common import (ERROR, OK, WARN, ControllerNode, MeasurementAssembler, Param, nonneg, one_of,
-                                   positive, run)
+                                   parse_window, parsed_by, positive, run)
 from rfgun_ros.scenario import load_scenario
 
 
@@ -40,24 +40,10 @@ def parse_solver_faults(text: str) -> list[tuple[float, float]]:
         if not item:
             continue
         parts = item.split(":")
-        try:
-            t0, t1 = (float(x) for x in parts) if len(parts) == 2 else (math.nan, math.nan)
-        except ValueError:
-            t0 = t1 = math.nan
-        if not (math.isfinite(t0) and math.isfinite(t1) and 0 <= t0 < t1):
-            raise ConfigError(f"solver_faults entry {item!r}: expected start_s:end_s with 0 <= start_s < end_s (s)")
-        out.append((t0, t1))
+        if len(parts) != 2:
+            raise ConfigError(f"solver_faults entry {item!r}: expected start_s:end_s")
+        out.append(parse_window(item, "solver_faults", parts[0], parts[1]))
     return out
-
-
-def _solver_faults_error(v) -> str | None:
-    if not isinstance(v, str):
-        return "expected a string start_s:end_s[;...]"
-    try:
-        parse_solver_faults(v)
-    except ConfigError as exc:
-        return str(exc)
-    return None
 
 
 class MpcControllerNode(ControllerNode):
@@ -73,7 +59,7 @@ class MpcControllerNode(ControllerNode):
                                      "counts as a failed solve", nonneg, read_only=True),
         "solver_faults": Param("", "injected solver time-outs 'start_s:end_s;...' (plant s; tests and drills): "
                                "in these windows OSQP gets a 1 ns run-time limit, so every solve fails",
-                               lambda v: _solver_faults_error(v), read_only=True),
+                               parsed_by(parse_solver_faults, "start_s:end_s[;...]"), read_only=True),
         "diagnostics_period_s": Param(10.0, "plant s between diagnostics messages", positive),
         "stats_file": Param("", "write publish counts here (JSON) at exit"),
     }

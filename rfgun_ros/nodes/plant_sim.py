@@ -33,7 +33,8 @@ from rfgun_ros.errors import ConfigError, ModelError
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP, PlantRunner
 from rfgun_ros.model.parameters import load_plant_params
 from rfgun_ros.model.simulate import DEFAULT_STEP_S
-from rfgun_ros.nodes.common import ERROR, OK, WARN, Param, ParamNode, nonneg, one_of, positive, run
+from rfgun_ros.nodes.common import (ERROR, OK, WARN, Param, ParamNode, nonneg, one_of, parse_window, parsed_by,
+                                   positive, run)
 from rfgun_ros.scenario import load_scenario
 
 SENSOR_FAULT_KINDS = ("nan", "inf", "range", "frozen", "dropout")
@@ -55,24 +56,9 @@ def parse_sensor_faults(text: str) -> list[tuple[str, str, float, float]]:
             raise ConfigError(f"sensor_faults entry {item!r}: sensor {sensor!r} not in {list(topics.SENSOR_NAMES)}")
         if kind not in SENSOR_FAULT_KINDS:
             raise ConfigError(f"sensor_faults entry {item!r}: kind {kind!r} not in {list(SENSOR_FAULT_KINDS)}")
-        try:
-            t0, t1 = float(a), float(b)
-        except ValueError:
-            raise ConfigError(f"sensor_faults entry {item!r}: start_s/end_s must be numbers in s") from None
-        if not (math.isfinite(t0) and math.isfinite(t1) and 0 <= t0 < t1):
-            raise ConfigError(f"sensor_faults entry {item!r}: expected 0 <= start_s < end_s (s)")
+        t0, t1 = parse_window(item, "sensor_faults", a, b)
         out.append((sensor, kind, t0, t1))
     return out
-
-
-def _faults_spec(v) -> str | None:
-    if not isinstance(v, str):
-        return "expected a string sensor:kind:start_s:end_s[;...]"
-    try:
-        parse_sensor_faults(v)
-    except ConfigError as exc:
-        return str(exc)
-    return None
 
 
 def parse_valve_faults(text: str) -> list[tuple[float, float, bool]]:
@@ -89,24 +75,10 @@ def parse_valve_faults(text: str) -> list[tuple[float, float, bool]]:
         if len(parts) != 3 or parts[0] not in ("stuck", "stuck_hidden"):
             raise ConfigError(f"valve_faults entry {item!r}: expected stuck:start_s:end_s or "
                               "stuck_hidden:start_s:end_s")
-        try:
-            t0, t1 = float(parts[1]), float(parts[2])
-        except ValueError:
-            raise ConfigError(f"valve_faults entry {item!r}: start_s/end_s must be numbers in s") from None
-        if not (math.isfinite(t0) and math.isfinite(t1) and 0 <= t0 < t1):
-            raise ConfigError(f"valve_faults entry {item!r}: expected 0 <= start_s < end_s (s)")
+        t0, t1 = parse_window(item, "valve_faults", parts[1], parts[2])
         out.append((t0, t1, parts[0] == "stuck_hidden"))
     return out
 
-
-def _valve_faults_spec(v) -> str | None:
-    if not isinstance(v, str):
-        return "expected a string stuck|stuck_hidden:start_s:end_s[;...]"
-    try:
-        parse_valve_faults(v)
-    except ConfigError as exc:
-        return str(exc)
-    return None
 
 
 def _safe_valve(v) -> str | None:
@@ -148,14 +120,16 @@ class PlantSim(ParamNode):
                                 "in the graph is treated as lost", positive),
         "lost_tick_period_s": Param(0.05, "lockstep: wall s per tick while an answering node is lost", positive),
         "sensor_faults": Param("", "injected sensor faults 'sensor:kind:start_s:end_s;...', kind in "
-                               + "|".join(SENSOR_FAULT_KINDS) + " (plant s; tests and drills)", _faults_spec,
+                               + "|".join(SENSOR_FAULT_KINDS) + " (plant s; tests and drills)",
+                               parsed_by(parse_sensor_faults, "sensor:kind:start_s:end_s[;...]"),
                                read_only=True),
         "max_valve_step": Param(DEFAULT_MAX_VALVE_STEP, "largest change of the applied valve per tick, fraction of "
                                 "the stroke (the drive's slew limit; 0 = none): one tick of a garbage command "
                                 "of 1.0 would collapse the gun (docs/faults.md)", nonneg, read_only=True),
         "valve_faults": Param("", "injected valve faults 'stuck:start_s:end_s;...' (stuck_hidden: the readback "
                               "shows the command): the valve keeps its position "
-                              "(plant s; tests and drills)", _valve_faults_spec, read_only=True),
+                              "(plant s; tests and drills)",
+                              parsed_by(parse_valve_faults, "stuck|stuck_hidden:start_s:end_s[;...]"), read_only=True),
     }
 
     def __init__(self):

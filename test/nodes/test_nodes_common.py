@@ -1,4 +1,4 @@
-"""SensorGuard (rfgun_ros/nodes/common.py): the per-reading validity rules of docs/faults.md."""
+"""SensorGuard and the fault-spec parsing helpers (rfgun_ros/nodes/common.py): the rules of docs/faults.md."""
 
 import math
 
@@ -54,3 +54,18 @@ def test_bad_since_and_level():
     assert g.level(21.0, warn_s=3.0, error_s=20.0)[0] == 2
     g.check(26.0, {"t_g": 61.0, "t_g_var": 1e-6})
     assert g.level(26.0, 3.0, 20.0) == (0, "all sensors valid")
+
+
+def test_fault_window_specs_parse_and_name_the_bad_entry():
+    from rfgun_ros.nodes.common import parsed_by
+    from rfgun_ros.nodes.mpc_controller import parse_solver_faults
+    from rfgun_ros.nodes.plant_sim import parse_valve_faults
+    assert parse_solver_faults(" 150:160 ; 300:305.5") == [(150.0, 160.0), (300.0, 305.5)]
+    assert parse_valve_faults("stuck:1:2;stuck_hidden:3:4") == [(1.0, 2.0, False), (3.0, 4.0, True)]
+    check = parsed_by(parse_solver_faults, "start_s:end_s[;...]")
+    assert check("") is None and check("1:2") is None
+    assert check(5) == "expected a string start_s:end_s[;...]"
+    assert check("1:2:3") == "solver_faults entry '1:2:3': expected start_s:end_s"
+    assert check("9:3") == "solver_faults entry '9:3': expected 0 <= start_s < end_s (s)"
+    assert check("a:b") == "solver_faults entry 'a:b': start_s/end_s must be numbers in s"
+    assert check("1:inf") == "solver_faults entry '1:inf': expected 0 <= start_s < end_s (s)"
