@@ -245,9 +245,8 @@ class MpcController:
         w = np.zeros(3)
         if self.config.feedforward_cold_water and math.isfinite(m.t_cw):
             w[0] = m.t_cw - self.t_cw_op
-        p_cav = getattr(m, "p_cav_W", math.nan)
-        if math.isfinite(p_cav):
-            self._p_cav = p_cav            # a tick without the LLRF's answer keeps the last one
+        if math.isfinite(m.p_cav_W):
+            self._p_cav = m.p_cav_W            # a tick without the LLRF's answer keeps the last one
         if self.config.feedforward_cavity_power and math.isfinite(self._p_cav):
             # eqs. (7), (19): the gun dissipates (R_L/R_sh) of the power the cavity takes; held
             # over the horizon (the LLRF's amplitude loop holds it until its set point changes)

@@ -33,10 +33,14 @@ pytestmark = pytest.mark.integration
 WALL_LIMIT_S = 90.0
 
 
-def _scenario(tmp_path: Path, duration_s: int, name: str, noise=0.001) -> Path:
+def _scenario(tmp_path: Path, duration_s: int, name: str, noise=0.001, seed=11,
+              cw_step: tuple[float, float] | None = None) -> Path:
+    """A test scenario file; ``cw_step`` = (time_s, amplitude K) of a cold-water step."""
     doc = {"format": "rfgun_ros/scenario/1", "name": name, "duration_s": duration_s, "control_period_s": 1.0,
-           "seed": 11, "llrf_model": "amplitude_loop", "sensor_noise_std_K": noise,
+           "seed": seed, "llrf_model": "amplitude_loop", "sensor_noise_std_K": noise,
            "cold_water_degC": [{"type": "constant", "value": 40.0}]}
+    if cw_step is not None:
+        doc["cold_water_degC"].append({"type": "step", "time_s": cw_step[0], "amplitude": cw_step[1]})
     p = tmp_path / f"{name}.yaml"
     p.write_text(yaml.safe_dump(doc), encoding="utf-8")
     return p
@@ -772,12 +776,7 @@ def test_mpc_water_sensor_faults_and_hidden_stuck_valve(tmp_path, ros_env):
     the readback check cannot see it; after the +0.5 K cold-water step at 150 s the model-residual
     monitor reports it (WARN on rfgun/mpc_controller/model) within 15 s, never before 130 s."""
     n = 200
-    doc = {"format": "rfgun_ros/scenario/1", "name": "mpcf", "duration_s": n, "control_period_s": 1.0,
-           "seed": 12, "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
-           "cold_water_degC": [{"type": "constant", "value": 40.0},
-                               {"type": "step", "time_s": 150, "amplitude": 0.5}]}
-    scn = tmp_path / "mpcf.yaml"
-    scn.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    scn = _scenario(tmp_path, n, "mpcf", seed=12, cw_step=(150, 0.5))
     la, bag = _graph(tmp_path, ros_env, scn, {"controller_node": "mpc_controller",
                                               "sensor_faults": "t_1:dropout:60:90;t_4:nan:100:110",
                                               "valve_faults": "stuck_hidden:130:200"},
@@ -816,12 +815,7 @@ def test_mpc_solver_timeouts_use_the_shifted_plan_then_hold(tmp_path, ros_env):
     stays inside +-10 mK."""
     from rfgun_ros.control.config import load_mpc_config
     n = 240
-    doc = {"format": "rfgun_ros/scenario/1", "name": "solver", "duration_s": n, "control_period_s": 1.0,
-           "seed": 13, "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
-           "cold_water_degC": [{"type": "constant", "value": 40.0},
-                               {"type": "step", "time_s": 140, "amplitude": 0.5}]}
-    scn = tmp_path / "solver.yaml"
-    scn.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    scn = _scenario(tmp_path, n, "solver", seed=13, cw_step=(140, 0.5))
     la, bag = _graph(tmp_path, ros_env, scn, {"controller_node": "mpc_controller"}, "mpc_controller",
                      {"solver_faults": "150:160", "diagnostics_period_s": 5.0})
     _run_to_end(la, ros_env, "mpc_controller")
