@@ -141,7 +141,7 @@ LIMITS = """## How the best MPC gets there, and what limits it (read with the ta
   does not work with the physical LLRF (tried 2026-12-13): the amplitude loop adds
   P_for,0 tan^2(psi) to P_for for any detuning (20 W at 1 mK, 500 W at 5 mK), so P_for is a strong
   function of T_g itself and the loop ran away under 1 mK sensor noise; the cavity power is not.
-  Robustness (same tuning, in-process, 2026-12-13): +-1 kW steps peak at 13.8 / 17.6 mK (PID
+  Robustness (same tuning, in-process, 2026-12-13, `bench/bench_robustness.py`): +-1 kW steps peak at 13.8 / 17.6 mK (PID
   22.5 / 29.5 mK; `offset_free` 28 mK and runs away at -1 kW), +3 kW at 37.5 mK (PID 38.1 mK).
   These large steps are limited by the valve drive's slew limit (0.05 of the stroke per tick,
   `max_valve_step`, docs/faults.md; the MPC plans with it, `max_move_per_step`): without it the
@@ -153,7 +153,7 @@ LIMITS = """## How the best MPC gets there, and what limits it (read with the ta
 - **Noise floor and the `paper` variant** (`noise`): the `paper` variant has no disturbance model,
   so when nothing disturbs the plant it is the calmest possible controller; its noise-run peak
   (1.2 mK) is its start-up transient (t < 15 s, started on one reading as in the paper). Given the
-  same start-up averaging it would peak at 0.14 mK (RMS 0.05 mK), and the best MPC's 0.45 mK would
+  same start-up averaging it would peak at 0.14 mK (RMS 0.05 mK, `bench/bench_robustness.py`), and the best MPC's 0.45 mK would
   be 3x it: the goal's "half of the paper's peak" holds in `noise` only against the paper's
   start-up. In every scenario with a disturbance the `paper` variant leaves an offset of 14-40 mK.
 - **PID baseline**: config/pid.yaml (grid search, noise RMS <= 1 mK). It moves the valve ~14x as
