@@ -2,13 +2,18 @@
 
 Each node is its own process in its own process group (a non-interactive shell's background
 jobs ignore SIGINT, so the launcher signals each group directly: SIGINT, then SIGTERM, then
-SIGKILL after bounded waits) and every child is reaped. DDS stays on loopback: the children
+SIGKILL after bounded waits) and every child is reaped. A node also ends when the launcher dies
+without stopping it (SIGKILL, a test's time-out): on Linux each child asks the kernel for SIGTERM
+at its parent's death (``prctl(PR_SET_PDEATHSIG)``), so no orphaned node keeps spinning and
+loading the machine. DDS stays on loopback: the children
 get ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless the user set a discovery range.
 The launcher's own small rclpy node only reads the graph, calls ``/plant_sim/start`` and
 listens to ``/diagnostics`` for the progress line.
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 import signal
 import subprocess
@@ -22,6 +27,27 @@ import yaml
 from rfgun_ros import topics
 
 STOP_WAIT_S = (5.0, 3.0)  # after SIGINT, after SIGTERM
+PR_SET_PDEATHSIG = 1      # <linux/prctl.h>
+
+
+def _libc():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    except OSError:
+        return None
+
+
+_LIBC = _libc()
+
+
+def die_with_parent() -> None:
+    """``preexec_fn`` of a child: SIGTERM to it when the process that started it dies (Linux;
+    a no-op elsewhere). The child's SIGTERM handler (nodes/common.run) ends it cleanly. The
+    setting is tied to the starting *thread*: start children from the main thread."""
+    if _LIBC is not None:
+        _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
 
 
 def ros_environment(run_dir: Path, base: dict | None = None) -> dict:
@@ -64,7 +90,8 @@ class Launcher:
         for src, dst in (remaps or {}).items():
             cmd += ["-r", f"{src}:={dst}"]
         proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                env=self.env if env is None else env, start_new_session=True)
+                                env=self.env if env is None else env, start_new_session=True,
+                                preexec_fn=die_with_parent)
         f.close()
         np_ = NodeProcess(name, module, proc, log_path)
         self.procs.append(np_)
