@@ -9,10 +9,15 @@
    with ``--clients`` (10) pyepics clients each monitoring every PV of the map; the runs alternate
    (0, N, 0, N, ...) so that drift in the machine's load hits both alike; the ratio of the
    medians is the figure (goal <= 1.05). A run without the gateway is the baseline of the
-   gateway's own cost. Then the same with one of the clients stalled (it stops reading its
-   socket for good: the server's send buffer to it fills up).
+   gateway's own cost. The CA clients stand in for control-room machines: they run at nice
+   ``--client-nice`` (19; each in its own session, whose scheduling group gets that nice value
+   too), so that the clients' own CPU on this one host does not count as the gateway's; the row
+   "clients at nice 0" shows the same clients competing with the loop at its own priority (what
+   clients on the loop's host would cost). Then the same with one of the clients stalled (it
+   stops reading its socket for good: the server's send buffer to it fills up).
 
     .venv/bin/python bench/bench_epics.py [--ticks 2000] [--repeats 3] [--clients 10] [--stalled-repeats 2]
+                                          [--client-nice 19] [--gateway-nice 10]
 
 CA traffic on 127.0.0.1 only (EPICS_CA_ADDR_LIST, EPICS_CA_AUTO_ADDR_LIST=NO,
 EPICS_CAS_INTF_ADDR_LIST), ports chosen free at start; every process started here is stopped
@@ -93,10 +98,11 @@ class Procs:
     def __init__(self, env, log_dir: Path):
         self.env, self.log_dir, self.procs = env, log_dir, []
 
-    def start(self, name, argv, stdout=None):
+    def start(self, name, argv, stdout=None, nice: int = 0):
         log = open(self.log_dir / f"{name}.log", "ab")
         p = subprocess.Popen(argv, env=self.env, stdout=stdout or log, stderr=log, stdin=subprocess.DEVNULL,
-                             start_new_session=True, text=stdout is not None)
+                             start_new_session=True, text=stdout is not None,
+                             preexec_fn=(lambda: _nice_session(nice)) if nice else None)
         log.close()
         self.procs.append((name, p))
         return p
@@ -113,6 +119,15 @@ class Procs:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait(timeout=5)
         self.procs = [(n, p) for n, p in self.procs if (n, p) not in todo]
+
+
+def _nice_session(nice: int) -> None:
+    """In the child, after setsid: nice value of the process and of its new session's scheduling
+    group (with CONFIG_SCHED_AUTOGROUP, nice alone only ranks tasks within one session)."""
+    os.nice(nice)
+    group = Path("/proc/self/autogroup")
+    if group.exists():
+        group.write_text(f"{nice}\n")
 
 
 def node(module):
@@ -244,9 +259,10 @@ def pv_map(tmp: Path, max_rate_hz: float | None) -> str:
 
 
 def tick_run(tmp: Path, env: dict, port: int, ticks: int, clients: int, gateway: bool, tag: str,
-             stalled: int = 0, pv_file: str = "") -> tuple[float, float, float]:
-    """(wall s per tick, CPU s per tick of the loop's three processes, CPU s per tick of the
-    gateway and the CA clients) of one lockstep run.
+             stalled: int = 0, pv_file: str = "", client_nice: int = 19,
+             gateway_nice: int = 10) -> tuple[float, float, float, float]:
+    """(wall s per tick, CPU s per tick of the loop's four processes, CPU s per tick of the
+    gateway, CPU s per tick of the CA clients) of one lockstep run.
     Wall: the plant's own figure ('scenario complete: N ticks, X s wall'). CPU: plant_sim +
     llrf_emulator + mpc_controller from the plant's start to its end (start-up excluded) -- what
     the loop itself spends, which CA clients cannot change unless they slow the loop's
@@ -262,16 +278,17 @@ def tick_run(tmp: Path, env: dict, port: int, ticks: int, clients: int, gateway:
                                           "controller_node": "mpc_controller",
                                           "stats_file": str(tmp / f"plant_{tag}.json")}},
         "epics_gateway": {"ros__parameters": {"server_port": port, "interfaces": "127.0.0.1",
-                                              "pv_file": pv_file}}}))
+                                              "pv_file": pv_file, "nice": gateway_nice}}}))
     run_dir = tmp / tag
     run_dir.mkdir()
     procs = Procs(env, run_dir)
     probe = Probe(int(env["ROS_DOMAIN_ID"]))
     names = [p.name for p in load_signal_map(pv_file or None).pvs]
-    extra = []     # the gateway and the CA clients
+    gw = []        # the gateway
+    extra = []     # the CA clients
     try:
         if gateway:
-            extra.append(procs.start("epics_gateway", node("rfgun_ros.nodes.epics_gateway") + ros_args(pf)))
+            gw.append(procs.start("epics_gateway", node("rfgun_ros.nodes.epics_gateway") + ros_args(pf)))
         llrf = procs.start("llrf_emulator", node("rfgun_ros.nodes.llrf_emulator") + ros_args(pf))
         mpc = procs.start("mpc_controller", node("rfgun_ros.nodes.mpc_controller") + ros_args(pf))
         sup = procs.start("supervisor", node("rfgun_ros.nodes.supervisor") + ros_args(pf))
@@ -279,17 +296,18 @@ def tick_run(tmp: Path, env: dict, port: int, ticks: int, clients: int, gateway:
         probe.wait_subscribed("/rfgun/sensors/t_g", {"mpc_controller"} | ({"epics_gateway"} if gateway else set()))
         probe.wait_subscribed("/clock", {"supervisor"})
         mons = [procs.start(f"client{i}", [sys.executable, str(CLIENT), "monitor", "3600", *names],
-                            stdout=subprocess.PIPE) for i in range(clients)]
-        mons += [procs.start(f"stalled{i}", [sys.executable, str(CLIENT), "stall", *names], stdout=subprocess.PIPE)
-                 for i in range(stalled)]
+                            stdout=subprocess.PIPE, nice=client_nice) for i in range(clients)]
+        mons += [procs.start(f"stalled{i}", [sys.executable, str(CLIENT), "stall", *names], stdout=subprocess.PIPE,
+                             nice=client_nice) for i in range(stalled)]
         for i, m in enumerate(mons):
             wait_ready(m, f"client {i}")
         extra += mons
         time.sleep(1.0)        # the nodes' start-up work is done (they idle until the first tick)
-        cpu0 = {p.pid: proc_cpu_s(p.pid) for p in (plant, llrf, mpc, sup, *extra)}
+        cpu0 = {p.pid: proc_cpu_s(p.pid) for p in (plant, llrf, mpc, sup, *gw, *extra)}
         probe.start_plant()
         plant.wait(timeout=600)
         cpu = sum(proc_cpu_s(p.pid) - cpu0[p.pid] for p in (llrf, mpc, sup))
+        cpu_gw = sum(proc_cpu_s(p.pid) - cpu0[p.pid] for p in gw)
         cpu_extra = sum(proc_cpu_s(p.pid) - cpu0[p.pid] for p in extra)
     finally:
         probe.close()
@@ -300,7 +318,7 @@ def tick_run(tmp: Path, env: dict, port: int, ticks: int, clients: int, gateway:
     if m is None:
         raise RuntimeError(f"{tag}: no completion line in the plant's log:\n{log[-2000:]}")
     n = int(m.group(1))
-    return float(m.group(2)) / n, cpu / n, cpu_extra / n
+    return float(m.group(2)) / n, cpu / n, cpu_gw / n, cpu_extra / n
 
 
 def main(argv=None) -> int:
@@ -316,6 +334,11 @@ def main(argv=None) -> int:
     ap.add_argument("--no-latency", action="store_true", help="skip the latency run")
     ap.add_argument("--stalled-repeats", type=int, default=2,
                     help="pairs of runs: 0 clients vs clients-1 + one client that stops reading")
+    ap.add_argument("--client-nice", type=int, default=19,
+                    help="nice value of the CA clients (stand-ins for control-room hosts); 0 = the loop's")
+    ap.add_argument("--gateway-nice", type=int, default=10, help="the gateway's nice parameter")
+    ap.add_argument("--no-nice0-clients", action="store_true",
+                    help="skip the runs with the clients at nice 0 (the loop's priority)")
     a = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="bench_epics_"))
     port = free_port_pair()
@@ -323,7 +346,8 @@ def main(argv=None) -> int:
     env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(150 + os.getpid() % 50),
                ROS_LOG_DIR=str(tmp / "ros_log"),
                EPICS_CA_ADDR_LIST="127.0.0.1", EPICS_CA_AUTO_ADDR_LIST="NO", EPICS_CAS_INTF_ADDR_LIST="127.0.0.1",
-               EPICS_CA_SERVER_PORT=str(port), EPICS_CA_REPEATER_PORT=str(port + 1), PYTHONUNBUFFERED="1")
+               EPICS_CA_SERVER_PORT=str(port), EPICS_CA_REPEATER_PORT=str(port + 1), PYTHONUNBUFFERED="1",
+               RFGUN_CA_CONNECT_S="60")
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     rep = Procs(env, tmp)
@@ -335,31 +359,37 @@ def main(argv=None) -> int:
             print(f"monitor latency T_g (plant publish -> pyepics callback), real time 5 ticks/s, {lat['matched']} "
                   f"of {lat['ticks']} ticks matched: p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms, "
                   f"max {lat['max_ms']:.2f} ms", flush=True)
-        runs = {"no gateway": [], "gateway + 0 clients": [], f"gateway + {a.clients} clients": []}
-        cfg = {"no gateway": (0, False, 0), "gateway + 0 clients": (0, True, 0),
-               f"gateway + {a.clients} clients": (a.clients, True, 0)}
+        main_k = f"gateway + {a.clients} clients"
+        # (clients, gateway, stalled, client nice)
+        cfg = {"no gateway": (0, False, 0, 0), "gateway + 0 clients": (0, True, 0, 0),
+               main_k: (a.clients, True, 0, a.client_nice)}
+        if not a.no_nice0_clients and a.client_nice != 0:
+            cfg[f"gateway + {a.clients} clients at nice 0"] = (a.clients, True, 0, 0)
         if a.stalled_repeats:
-            runs[f"gateway + {a.clients - 1} clients + 1 stalled"] = []
-            cfg[f"gateway + {a.clients - 1} clients + 1 stalled"] = (a.clients - 1, True, 1)
+            cfg[f"gateway + {a.clients - 1} clients + 1 stalled"] = (a.clients - 1, True, 1, a.client_nice)
+        runs = {k: [] for k in cfg}
         for r in range(a.repeats):     # interleaved: the machine's load drifts alike for all
-            for k, (n, gw, st) in cfg.items():
+            for k, (n, gw, st, cn) in cfg.items():
                 if st and r >= a.stalled_repeats:
                     continue
                 runs[k].append(tick_run(tmp, env, port, a.ticks, n, gw, f"{r}_{k.replace(' ', '_')}", stalled=st,
-                                        pv_file=pvf))
+                                        pv_file=pvf, client_nice=cn, gateway_nice=a.gateway_nice))
             print(f"  repeat {r}: " + "; ".join(f"{k} {v[-1][0] * 1e3:.3f} ms wall, {v[-1][1] * 1e3:.3f} ms CPU"
                                                 for k, v in runs.items() if len(v) > r), flush=True)
-        med = {k: tuple(statistics.median(x[i] for x in v) for i in range(3)) for k, v in runs.items()}
+        med = {k: tuple(statistics.median(x[i] for x in v) for i in range(4)) for k, v in runs.items() if v}
         print(f"lockstep tick time ({a.ticks} ticks, MPC, PV rate limit "
-              f"{'as shipped' if a.max_rate_hz is None else f'{a.max_rate_hz:g} Hz'}; medians of {a.repeats} "
-              "interleaved runs): wall per tick; CPU per tick of the loop (plant + LLRF + MPC + supervisor "
-              "processes); CPU per tick of gateway + CA clients")
+              f"{'as shipped' if a.max_rate_hz is None else f'{a.max_rate_hz:g} Hz'}; gateway nice "
+              f"{a.gateway_nice}, clients nice {a.client_nice} unless said; medians of {a.repeats} interleaved "
+              "runs): wall per tick; CPU per tick of the loop (plant + LLRF + MPC + supervisor processes); "
+              "CPU per tick of the gateway; of the CA clients")
         ref = med["gateway + 0 clients"]
-        for k, (w, c, x) in med.items():
-            print(f"  {k:40s} wall {w * 1e3:7.3f} ms ({w / ref[0]:.3f}x)   loop CPU {c * 1e3:7.3f} ms "
-                  f"({c / ref[1]:.3f}x)   gateway+clients CPU {x * 1e3:7.3f} ms")
-        print(f"ratio {a.clients} clients / 0 clients: wall {med[f'gateway + {a.clients} clients'][0] / ref[0]:.3f}, "
-              f"loop CPU {med[f'gateway + {a.clients} clients'][1] / ref[1]:.3f} (goal <= 1.05)")
+        for k, (w, c, g, x) in med.items():
+            print(f"  {k:42s} wall {w * 1e3:7.3f} ms ({w / ref[0]:.3f}x)   loop CPU {c * 1e3:7.3f} ms "
+                  f"({c / ref[1]:.3f}x)   gateway CPU {g * 1e3:7.3f} ms   clients CPU {x * 1e3:7.3f} ms")
+        pairs = [(x[0] / y[0]) for x, y in zip(runs[main_k], runs["gateway + 0 clients"])]
+        print(f"ratio {a.clients} clients / 0 clients: wall {med[main_k][0] / ref[0]:.3f} (per repeat: "
+              + ", ".join(f"{p:.3f}" for p in pairs) + f"), loop CPU {med[main_k][1] / ref[1]:.3f} (goal <= 1.05); "
+              f"gateway + 0 clients / no gateway: wall {ref[0] / med['no gateway'][0]:.3f}")
         (tmp / "result.json").write_text(json.dumps({"latency": lat, "runs": runs}))
         print(f"details: {tmp}")
     finally:

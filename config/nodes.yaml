@@ -374,3 +374,7 @@ epics_gateway:
     diagnostics_period_s: 10.0
     # write publish and update counts here (JSON) at exit
     stats_file: ""
+    # CPU scheduling priority of the gateway's process, nice 0..19 (0 = unchanged): higher than the
+    # control loop's so that the loop always gets the CPU first on a shared host
+    # (docs/control_system.md) [read-only]
+    nice: 10

@@ -18,6 +18,10 @@ once with a non-zero exit code. Ctrl-C ends it as usual (every node gets SIGINT;
 closes its bag). Differences from ``rfgun sim``: no run directory, no summary -- run
 ``rfgun report BAG -o DIR`` afterwards.
 
+``epics_port:=PORT`` also starts epics_gateway (the gun as EPICS Channel Access PVs on 127.0.0.1,
+``epics_pvs:=FILE`` for another PV map), with the parameters of ``rfgun sim --epics-port PORT``
+(rfgun_ros/bridge/sim_epics.py); it is stopped with the other nodes when the plant is done.
+
 ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is set to LOCALHOST unless already set, so a simulation never
 talks to the control-room network by accident.
 """
@@ -49,7 +53,7 @@ def _graph(context):
 
     arg = {k: LaunchConfiguration(k).perform(context) for k in (
         'controller', 'scenario', 'bag', 'mode', 'rate', 'llrf_model', 'plant_params_file', 'mpc_variant',
-        'model_params_file')}
+        'model_params_file', 'epics_port', 'epics_pvs')}
     bag = os.path.abspath(arg['bag'])
     stats_dir = bag + '.stats'
     os.makedirs(stats_dir, exist_ok=True)
@@ -91,6 +95,24 @@ def _graph(context):
                               'recorder_window_ticks': window, 'command_timing': 'tied'}])
     procs = {'mcap_recorder': recorder, 'llrf_emulator': llrf, 'supervisor': supervisor, 'pid_controller': pid,
              'mpc_controller': mpc, 'plant_sim': plant}
+    # the EPICS gateway on request, as rfgun sim --epics-port PORT [--epics-pvs FILE]
+    from rfgun_ros.bridge.sim_epics import launch_port
+    from rfgun_ros.errors import ConfigError
+    try:
+        epics_port = launch_port(arg['epics_port'])
+    except ConfigError as exc:
+        raise LaunchFailed(str(exc)) from None
+    if arg['epics_pvs'] and epics_port is None:
+        raise LaunchFailed(f"epics_pvs:={arg['epics_pvs']}: needs epics_port:=PORT (the gateway is not started "
+                           "otherwise)")
+    if epics_port is not None:
+        pvs = os.path.abspath(arg['epics_pvs']) if arg['epics_pvs'] else ''
+        procs['epics_gateway'] = Node(package=PACKAGE, executable='epics_gateway', name='epics_gateway',
+                                      output='screen',
+                                      parameters=[{'server_port': epics_port, 'interfaces': '127.0.0.1',
+                                                   'use_sim_time': True, 'pv_file': pvs,
+                                                   'stats_file': os.path.join(stats_dir,
+                                                                              'epics_gateway.stats.json')}])
     plan = ShutdownPlan(tuple(procs))
 
     def verify():
@@ -119,8 +141,9 @@ def _graph(context):
 
     handlers = [RegisterEventHandler(OnProcessExit(target_action=proc, on_exit=on_exit(name)))
                 for name, proc in procs.items()]
-    # same start order as rfgun sim: recorder first, plant last
-    return [*handlers, recorder, llrf, supervisor, pid, mpc, plant]
+    # same start order as rfgun sim: recorder first, the gateway before the plant, plant last
+    gateway = [procs['epics_gateway']] if 'epics_gateway' in procs else []
+    return [*handlers, recorder, llrf, supervisor, pid, mpc, *gateway, plant]
 
 
 def generate_launch_description():
@@ -144,6 +167,11 @@ def generate_launch_description():
                               description="mpc: '' = config/mpc.yaml's variant, paper, offset_free or offset_free_ff"),
         DeclareLaunchArgument('model_params_file', default_value='',
                               description="mpc: parameter YAML of the controller's model ('' = the plant's)"),
+        DeclareLaunchArgument('epics_port', default_value='',
+                              description="also start epics_gateway: EPICS Channel Access PVs on 127.0.0.1, CA "
+                                          "server port PORT (beacons to PORT+1); '' = no gateway"),
+        DeclareLaunchArgument('epics_pvs', default_value='',
+                              description="PV map for epics_port ('' = the shipped config/epics_pvs.yaml)"),
     ]
     env = SetEnvironmentVariable(
         'ROS_AUTOMATIC_DISCOVERY_RANGE',

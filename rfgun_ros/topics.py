@@ -126,6 +126,17 @@ TOPICS: tuple[Topic, ...] = (
 
 TOPIC_BY_NAME = {t.name: t for t in TOPICS}
 
+EPICS_GATEWAY = "epics_gateway"
+#: nodes that run only on request, with the topics they subscribe to (the ``subscribers`` of
+#: TOPICS are the nodes of every run: a graph check waits for them). The EPICS gateway (``rfgun
+#: sim --epics-port``, launch ``epics_port:=PORT``) with the shipped PV map config/epics_pvs.yaml
+#: (test/bridge/test_bridge_sim_epics.py checks this against the map and msg_conventions.md);
+#: /clock because it runs on sim time in the graph.
+OPTIONAL_SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
+    EPICS_GATEWAY: (CLOCK, *SENSOR_TOPICS.values(), SETPOINT, TRUTH_T_G, ACTUATORS, FORWARD_POWER, LLRF_DETUNING,
+                    LLRF_RF_STATE, VALVE_COMMAND, DIAGNOSTICS),
+}
+
 
 def qos(kind: str):
     """rclpy QoSProfile for a QOS_PROFILES key (imports rclpy)."""

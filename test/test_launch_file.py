@@ -16,6 +16,7 @@ from rfgun_ros import sim_cli
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / "launch" / "rfgun_sim.launch.py"
 RUN_ONLY = {"stats_file"}  # per-run files of rfgun sim, not part of the graph's configuration
+OPTIONAL = {"epics_gateway"}   # started on request only (launch epics_port:=PORT, rfgun sim --epics-port PORT)
 
 
 def _const(node):
@@ -78,7 +79,7 @@ def sim_graph():
 
 def test_same_executables_and_names_as_rfgun_sim():
     started, _ = sim_graph()
-    nodes = launch_nodes()
+    nodes = {exe: n for exe, n in launch_nodes().items() if exe not in OPTIONAL}
     assert set(started) == {"mcap_recorder", "llrf_emulator", "supervisor", "pid_controller", "mpc_controller",
                             "plant_sim"}
     assert set(nodes) == {m.rsplit(".", 1)[1] for m in started.values()}
@@ -97,6 +98,8 @@ def test_same_executables_and_names_as_rfgun_sim():
 def test_same_parameters_as_rfgun_sim():
     _, sim_params = sim_graph()
     for exe, node in launch_nodes().items():
+        if exe in OPTIONAL:
+            continue
         want = sim_params[node["name"]] - RUN_ONLY
         if node["name"] == "plant_sim":
             # rfgun sim starts the plant by a service call; the launch file lets it start itself
@@ -160,3 +163,50 @@ def test_recorder_window_is_the_same_as_rfgun_sims():
     const = next(n.value.value for n in tree.body if isinstance(n, ast.Assign)
                  and [getattr(t, "id", None) for t in n.targets] == ["RECORDER_WINDOW_TICKS"])
     assert const == sim_cli.RECORDER_WINDOW_TICKS > 0
+
+
+# ---- the EPICS gateway on request (issue #13) --------------------------------------------------------
+def _declared_arguments():
+    tree = ast.parse(LAUNCH.read_text(encoding="utf-8"))
+    return {_const(c.args[0]): {k.arg: _const(k.value) for k in c.keywords} for c in ast.walk(tree)
+            if isinstance(c, ast.Call) and _call_name(c) == "DeclareLaunchArgument"}
+
+
+def test_epics_port_argument_starts_the_gateway_as_rfgun_sim_does(tmp_path):
+    """``epics_port`` ('' = no gateway) and ``epics_pvs`` are launch arguments; the gateway's Node
+    is created only under ``if epics_port is not None`` and gets the parameter keys of ``rfgun sim
+    --epics-port`` (rfgun_ros/bridge/sim_epics.params) with the same fixed values (127.0.0.1 only,
+    sim time), its executable being the console script of sim_epics.MODULE."""
+    import argparse
+
+    from rfgun_ros.bridge import sim_epics
+    declared = _declared_arguments()
+    assert declared["epics_port"]["default_value"] == "" and declared["epics_pvs"]["default_value"] == ""
+    node = launch_nodes()["epics_gateway"]
+    assert node["name"] == sim_epics.NODE
+    want = sim_epics.params(argparse.Namespace(epics_port=5064, epics_pvs=None), tmp_path)[sim_epics.NODE]
+    assert set(node["params"]) == set(want)
+    for key in ("interfaces", "use_sim_time"):
+        assert _const(node["params"][key]) == want[key], key
+    # the Node(...) of the gateway sits inside `if epics_port is not None:`
+    tree = ast.parse(LAUNCH.read_text(encoding="utf-8"))
+    guarded = [n for n in ast.walk(tree) if isinstance(n, ast.If) and "epics_port" in ast.unparse(n.test)
+               and any(isinstance(c, ast.Call) and _call_name(c) == "Node" for b in n.body for c in ast.walk(b))]
+    assert len(guarded) == 1 and ast.unparse(guarded[0].test) == "epics_port is not None"
+    setup = (ROOT / "setup.py").read_text(encoding="utf-8")
+    assert f"'epics_gateway = {sim_epics.MODULE}:main'" in setup
+
+
+@pytest.mark.parametrize("text,port", [("", None), ("  ", None), ("5064", 5064), ("65534", 65534)])
+def test_epics_port_values(text, port):
+    from rfgun_ros.bridge.sim_epics import launch_port
+    assert launch_port(text) == port
+
+
+@pytest.mark.parametrize("text", ["0", "65535", "ca", "50.5"])
+def test_epics_port_refused_with_its_value(text):
+    from rfgun_ros.bridge.sim_epics import launch_port
+    from rfgun_ros.errors import ConfigError
+    with pytest.raises(ConfigError) as ei:
+        launch_port(text)
+    assert str(ei.value).startswith(f"epics_port:=") and text.strip("'") in str(ei.value)

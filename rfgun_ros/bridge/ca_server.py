@@ -392,15 +392,21 @@ class CaServer:
 class _QuietRefusals(logging.Filter):
     """caproto logs every failed write with its traceback; a refused put is the client's answer
     (logged by the gateway), not a program error. A beacon that finds no CA repeater listening
-    (ICMP port unreachable) is said once, in one line."""
+    (ICMP port unreachable) is said once, in one line. caproto's "High load. Batched N commands"
+    (sends delayed by a busy host) is counted, not logged."""
 
     def __init__(self):
         super().__init__()
         self.beacon_said = False
+        self.high_load = 0
 
     def filter(self, record: logging.LogRecord) -> bool:
         exc = record.exc_info[1] if record.exc_info else None
         if isinstance(exc, PutRefused):
+            return False
+        if str(record.msg).startswith("High load."):
+            # caproto's note that it batched sends (a busy host; the gateway runs niced): counted
+            self.high_load += 1
             return False
         if str(record.msg).startswith("Failed to send beacon"):
             if self.beacon_said:

@@ -54,7 +54,23 @@ def start(launcher, args) -> None:
 
 
 def expect(args, exp_subs: dict[str, set[str]]) -> None:
-    """Add the gateway to the subscriptions ``rfgun sim`` waits for before tick 0."""
+    """Add the gateway's subscriptions (topics.OPTIONAL_SUBSCRIPTIONS) to those ``rfgun sim``
+    waits for before tick 0: it then sees every tick from the first."""
     if getattr(args, "epics_port", None) is not None:
-        exp_subs.setdefault(topics.SENSOR_TOPICS["t_g"], set()).add(NODE)
-        exp_subs.setdefault(topics.ACTUATORS, set()).add(NODE)
+        for topic in topics.OPTIONAL_SUBSCRIPTIONS[NODE]:
+            exp_subs.setdefault(topic, set()).add(NODE)
+
+
+def launch_port(text: str) -> int | None:
+    """The launch argument ``epics_port:=PORT`` ('' = no gateway) as a port, ConfigError naming
+    the argument and the value otherwise (the launch file's check; same range as --epics-port)."""
+    if text.strip() == "":
+        return None
+    try:
+        port = int(text)
+    except ValueError:
+        raise ConfigError(f"epics_port:={text!r}: expected a port 1..65534 (PORT+1 is the beacon port) or ''") \
+            from None
+    if not 1 <= port <= 65534:
+        raise ConfigError(f"epics_port:={port}: expected a port 1..65534 (PORT+1 is the beacon port)")
+    return port

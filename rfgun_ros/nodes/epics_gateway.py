@@ -7,6 +7,13 @@ adapter: it subscribes to every topic the map reads, to /diagnostics and to the 
 the Channel Access server (rfgun_ros.bridge.ca_server.CaServer), which runs caproto's asyncio
 server in its own thread -- the ROS executor never waits for a CA client.
 
+Keeping off the control loop's back (rfgun_ros.bridge.pacing, docs/control_system.md): a topic
+whose PVs all have a rate limit is *paced* -- its subscription keeps only the newest sample
+(KEEP_LAST 1) and, after a take, stays out of the executor's wait set until the PVs' interval
+has passed (:class:`PacedGroup`), so a fast lockstep run costs the gateway the map's rates, not
+the tick rate; and the whole process runs at a lower CPU priority (``nice``), so that the
+loop's processes always get the CPU first on a shared host.
+
 Puts: only the PVs the map marks writable (set point and mode request) accept them; each becomes
 one rcl_interfaces/srv/SetParametersAtomically call on ``/<supervisor_node>`` with
 ``requested_by = "epics:<user>@<host>"`` (as the CA client announced them) and the parameter, so
@@ -27,13 +34,15 @@ import time
 
 from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParametersAtomically
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.qos import qos_profile_parameter_events
+from rclpy.qos import HistoryPolicy, qos_profile_parameter_events
 
 from diagnostic_msgs.msg import DiagnosticArray
 
 from rfgun_ros import topics
 from rfgun_ros.bridge.ca_server import CaServer, check_port, parse_interfaces
+from rfgun_ros.bridge.pacing import Pacer, lower_priority, topic_interval_s
 from rfgun_ros.bridge.signal_map import (DiagnosticSource, PvSpec, diagnostic_value,
                                          load_signal_map, message_value, to_update)
 from rfgun_ros.errors import ConfigError
@@ -48,6 +57,24 @@ def _port(v) -> str | None:
 
 def _beacon_port(v) -> str | None:
     return None if v == 0 else check_port(v)
+
+
+def _nice(v) -> str | None:
+    return None if isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 19 else \
+        "expected a nice value 0..19 (0 = unchanged)"
+
+
+class PacedGroup(ReentrantCallbackGroup):
+    """Callback group of the paced subscriptions: one is waited on only once its Pacer says the
+    next take is due (rclpy's executor leaves an entity whose group cannot execute it out of
+    the wait set; the gateway runs a single-threaded executor)."""
+
+    def __init__(self, pacer: Pacer):
+        super().__init__()
+        self.pacer = pacer
+
+    def can_execute(self, entity) -> bool:
+        return self.pacer.ready(entity)
 
 
 def _param_value(pv: ParameterValue):
@@ -90,10 +117,15 @@ class EpicsGateway(ParamNode):
         "request_timeout_s": Param(5.0, "wall s to wait for the supervisor's answer to a put", positive),
         "diagnostics_period_s": Param(10.0, "wall s between the gateway's own diagnostics", positive),
         "stats_file": Param("", "write publish and update counts here (JSON) at exit"),
+        "nice": Param(10, "CPU scheduling priority of the gateway's process, nice 0..19 (0 = unchanged): "
+                      "higher than the control loop's so that the loop always gets the CPU first on a shared "
+                      "host (docs/control_system.md)", _nice, read_only=True),
     }
 
     def __init__(self):
         super().__init__("epics_gateway")
+        # first, before the CA thread starts (threads inherit the nice value of their creator)
+        self.priority = lower_priority(self.p("nice"))
         self.smap = load_signal_map(self.p("pv_file") or None, simulation=self.p("simulation"))
         iface_text = self.p("interfaces") or os.environ.get("EPICS_CAS_INTF_ADDR_LIST", "") or DEFAULT_INTERFACE
         try:
@@ -138,16 +170,29 @@ class EpicsGateway(ParamNode):
         if self.server.tcp_port != port:
             self.get_logger().warning(f"TCP port {port} is taken: serving TCP on {self.server.tcp_port} "
                                       f"(clients find it through the UDP search on {port})")
+        self.get_logger().info(self.priority)
         self.get_logger().info(f"serving {len(self.smap.pvs)} PVs ({self.smap.source_file}) on "
                                f"{' '.join(interfaces)} port {port} (TCP {self.server.tcp_port}), beacons to "
                                f"{' '.join(beacons)}:{bport}; writable: "
                                + ", ".join(p.name for p in self.smap.writable()))
         # ---- ROS side: subscriptions once the server listens (a node that shows its
         # subscriptions in the graph serves its PVs) ----
+        self.pacer = Pacer()
+        paced = PacedGroup(self.pacer)
+        self.subs = {}
         for topic, specs in self.smap.topic_pvs().items():
             cls = topics.msg_class(specs[0].source.msg_type)
             qos = topics.topic_qos(topic) if topic in topics.TOPIC_BY_NAME else topics.qos("data")
-            self.create_subscription(cls, topic, lambda m, s=specs, t=topic: self._on_msg(t, s, m), qos)
+            interval = topic_interval_s(specs)
+            if interval > 0:    # only the newest sample is wanted: DDS drops the rest in the reader
+                qos.history, qos.depth = HistoryPolicy.KEEP_LAST, 1
+            sub = self.create_subscription(cls, topic, lambda m, s=specs, t=topic: self._on_msg(t, s, m), qos,
+                                           callback_group=paced if interval > 0 else None)
+            self.pacer.add(sub, interval)
+            self.subs[topic] = sub
+        wake = self.pacer.wake_period_s()
+        if wake is not None:   # puts paused subscriptions back into the wait set
+            self.create_timer(wake, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.diag_pvs or self.alarm_pvs:
             self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.qos("diagnostics"))
         if self.param_pvs:
@@ -161,6 +206,7 @@ class EpicsGateway(ParamNode):
     # ---- topics -> PVs -------------------------------------------------------------------------
     def _on_msg(self, topic: str, specs: list[PvSpec], msg) -> None:
         t_wall = time.time()
+        self.pacer.took(self.subs[topic])
         self.msg_counts[topic] = self.msg_counts.get(topic, 0) + 1
         items = []
         for spec in specs:

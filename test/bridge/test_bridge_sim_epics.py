@@ -3,10 +3,14 @@ the running gateway is tested in test/nodes/test_nodes_epics_gateway.py)."""
 from __future__ import annotations
 
 import argparse
+import re
+from pathlib import Path
 
 import pytest
 
+from rfgun_ros import topics
 from rfgun_ros.bridge import sim_epics
+from rfgun_ros.bridge.signal_map import load_signal_map
 from rfgun_ros.errors import ConfigError
 from rfgun_ros.sim_cli import register
 
@@ -33,9 +37,23 @@ def test_the_gateway_serves_loopback_on_the_given_port(tmp_path):
     p = sim_epics.params(a, tmp_path)["epics_gateway"]
     assert p == {"server_port": 47000, "interfaces": "127.0.0.1", "use_sim_time": True, "pv_file": "",
                  "stats_file": str(tmp_path / "epics_gateway.stats.json")}
-    exp = {}
+    exp = {"/rfgun/sensors/t_g": {"mcap_recorder"}}
     sim_epics.expect(a, exp)
-    assert exp == {"/rfgun/sensors/t_g": {"epics_gateway"}, "/rfgun/actuators": {"epics_gateway"}}
+    # rfgun sim waits for every subscription of the gateway before tick 0
+    gw = topics.OPTIONAL_SUBSCRIPTIONS["epics_gateway"]
+    assert exp == {t: {"epics_gateway"} | ({"mcap_recorder"} if t == "/rfgun/sensors/t_g" else set()) for t in gw}
+
+
+def test_the_declared_subscriptions_are_those_of_the_shipped_map():
+    """topics.OPTIONAL_SUBSCRIPTIONS: the topics the shipped PV map reads, /diagnostics (alarms,
+    supervisor and MPC state) and /clock (sim time in the graph), each once; msg_conventions.md
+    lists the same ones."""
+    gw = topics.OPTIONAL_SUBSCRIPTIONS["epics_gateway"]
+    assert len(gw) == len(set(gw))
+    assert set(gw) == set(load_signal_map().topic_pvs()) | {topics.DIAGNOSTICS, topics.CLOCK}
+    doc = (Path(__file__).resolve().parents[2] / "msg_conventions.md").read_text(encoding="utf-8")
+    line = next(x for x in doc.splitlines() if x.startswith("Optional subscriber `epics_gateway`"))
+    assert re.findall(r"`(/[^`]*)`", line) == list(gw)
 
 
 @pytest.mark.parametrize("argv,words", [

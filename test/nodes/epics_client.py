@@ -4,9 +4,14 @@ EPICS_CA_SERVER_PORT, ...) is read by a fresh libca. Prints JSON on stdout.
 
     python epics_client.py get NAME...            value, alarm, metadata, access of each PV
     python epics_client.py monitor SECONDS NAME...   every monitor callback (prints READY first)
+    python epics_client.py watch SECONDS NAME...  the same, ending early when stdin closes
     python epics_client.py put NAME VALUE         put with completion callback: the CA status
     python epics_client.py stall NAME...          subscribe, then block libca's callback thread
                                                   for good (a stalled client; prints READY)
+    python epics_client.py serve                  one JSON request per stdin line ({"op": "get",
+                                                  "names": [...]} or {"op": "put", "name": N,
+                                                  "value": V}), one JSON answer per stdout line:
+                                                  one libca context for a whole test
 
 Not a test module (no test_ prefix); no rclpy.
 """
@@ -14,6 +19,8 @@ from __future__ import annotations
 
 import ctypes
 import json
+import os
+import select
 import sys
 import threading
 import time
@@ -21,7 +28,7 @@ import time
 import epics
 from epics import ca, dbr
 
-CONNECT_S = 10.0
+CONNECT_S = float(os.environ.get("RFGUN_CA_CONNECT_S", "10"))   # the bench allows more on a loaded host
 
 
 def _connect(names):
@@ -50,7 +57,7 @@ def cmd_get(names) -> dict:
     return out
 
 
-def cmd_monitor(seconds: float, names) -> dict:
+def cmd_monitor(seconds: float, names, until_eof: bool = False) -> dict:
     events = {n: [] for n in names}
     lock = threading.Lock()
 
@@ -68,7 +75,13 @@ def cmd_monitor(seconds: float, names) -> dict:
     print("READY", flush=True)
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        time.sleep(0.05)
+        if until_eof:
+            ready, _, _ = select.select([sys.stdin], [], [], 0.05)
+            if ready and not sys.stdin.readline():
+                break
+        else:
+            time.sleep(0.05)
+    time.sleep(0.2)      # callbacks of updates already on their way
     with lock:
         return {"events": events}
 
@@ -126,12 +139,36 @@ def cmd_put(name: str, value: str) -> dict:
             "normal": result["status"] == dbr.ECA_NORMAL}
 
 
+def cmd_serve() -> int:
+    """Answer requests from stdin until it closes (prints READY first)."""
+    print("READY", flush=True)
+    for line in sys.stdin:
+        if not line.strip():
+            continue
+        req = json.loads(line)
+        try:
+            if req["op"] == "get":
+                out = {"ok": True, "result": cmd_get(req["names"])}
+            elif req["op"] == "put":
+                out = {"ok": True, "result": cmd_put(req["name"], str(req["value"]))}
+            else:
+                out = {"ok": False, "error": f"unknown op {req['op']!r}"}
+        except SystemExit as exc:      # not connected within CONNECT_S
+            out = {"ok": False, "error": str(exc)}
+        print(json.dumps(out), flush=True)
+    return 0
+
+
 def main(argv) -> int:
     cmd = argv[0]
+    if cmd == "serve":
+        return cmd_serve()
     if cmd == "get":
         out = cmd_get(argv[1:])
     elif cmd == "monitor":
         out = cmd_monitor(float(argv[1]), argv[2:])
+    elif cmd == "watch":
+        out = cmd_monitor(float(argv[1]), argv[2:], until_eof=True)
     elif cmd == "stall":
         out = cmd_stall(argv[1:])
     elif cmd == "put":

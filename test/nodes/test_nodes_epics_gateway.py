@@ -1,16 +1,17 @@
 """epics_gateway against independent Channel Access clients (issue #13, item 3).
 
 The gateway runs as its own process (rfgun_ros.launcher, as ``rfgun sim`` starts it) with the
-graph or with a stand-in supervisor; the clients are pyepics (the EPICS C library libca, in its own
-process per call: test/nodes/epics_client.py) and caproto's command-line tools. CA traffic stays on
+graph or with a stand-in supervisor; the clients are pyepics (the EPICS C library libca, in processes
+of their own: test/nodes/epics_client.py, one for the gets and puts of a test, one per monitor) and
+caproto's command-line tools (caproto-get, caproto-put). CA traffic stays on
 127.0.0.1: EPICS_CA_ADDR_LIST=127.0.0.1, EPICS_CA_AUTO_ADDR_LIST=NO,
 EPICS_CAS_INTF_ADDR_LIST=127.0.0.1, and a server/repeater port pair free at the start of each
 test (random search), so concurrent runs never share a port. A CA repeater of the test's own
 (caproto's, bound to 127.0.0.1) runs on the repeater port and is stopped by its pid.
 
-The running-gun test includes the real supervisor (#12): a set point request is accepted and
-ramped into the published set point, one out of its bounds is refused with its reason, and its
-audit names the CA client. The put details (atomic call, mode enum, read-only PVs, no
+The running-gun test includes the real supervisor (#12): a +20 mK set point request is accepted,
+ramped into the published set point at the supervisor's rate and followed by the gun's true T_g;
+one out of its bounds is refused with its reason, and its audit names the CA client. The put details (atomic call, mode enum, read-only PVs, no
 supervisor) are tested against a stand-in ``supervisor`` node in this file that implements only
 the CONTRACT.md parameters, so the gateway's side is checked independently of the supervisor's.
 """
@@ -28,6 +29,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -42,6 +44,10 @@ CLIENT = Path(__file__).with_name("epics_client.py")
 BIN = Path(sys.executable).parent
 UDF, READ_STATUS, HIHI_STATUS, TIMEOUT_STATUS = 17, 1, 3, 10   # EPICS alarm status codes
 ECA_PUTFAIL = 160   # CA status of a failed put (DEFMSG(CA_K_WARNING, 20)), as libca reports it
+# The functional tests run the gateway at the loop's priority: on a host loaded by concurrent test
+# runs a niced gateway (the shipped nice 10) can be starved past the launcher's stop time; what the
+# priority buys is measured in bench/bench_epics.py, lower_priority in test/bridge/test_bridge_pacing.py.
+GATEWAY_NICE = 0
 
 
 # ---- CA environment ---------------------------------------------------------------------------------
@@ -94,27 +100,65 @@ def ca(ros_env, tmp_path):
             rep.wait(timeout=5)
 
 
-def client(env, *args, timeout=60.0) -> dict:
-    """Run the pyepics client once; its JSON answer."""
-    out = subprocess.run([sys.executable, str(CLIENT), *map(str, args)], env=env, capture_output=True,
-                         text=True, timeout=timeout)
-    assert out.returncode == 0, out.stdout + out.stderr
-    return json.loads(out.stdout.strip().splitlines()[-1])
-
-
 class Monitor:
-    """The pyepics client monitoring PVs in the background (its own process)."""
+    """The pyepics client monitoring PVs in the background (its own process), for at most
+    ``seconds``: :meth:`result` ends it earlier (closes its stdin)."""
 
     def __init__(self, env, seconds: float, names):
-        self.proc = subprocess.Popen([sys.executable, str(CLIENT), "monitor", str(seconds), *names], env=env,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen([sys.executable, str(CLIENT), "watch", str(seconds), *names], env=env,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
         line = self.proc.stdout.readline()     # bounded: the client exits after CONNECT_S if not connected
         assert line.strip() == "READY", line + self.proc.stderr.read()
 
     def result(self, timeout_s: float) -> dict:
-        out, err = self.proc.communicate(timeout=timeout_s)
+        out, err = self.proc.communicate(input="", timeout=timeout_s)
         assert self.proc.returncode == 0, err
         return json.loads(out.strip().splitlines()[-1])["events"]
+
+
+class CaClient:
+    """One pyepics process (epics_client.py serve) for a whole test: requests over its stdin,
+    answers on its stdout, each wait bounded."""
+
+    def __init__(self, env, timeout_s: float = 60.0):
+        self.timeout_s = timeout_s
+        self.proc = subprocess.Popen([sys.executable, str(CLIENT), "serve"], env=env, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert self._line() == "READY"
+
+    def _line(self) -> str:
+        import select
+        ready, _, _ = select.select([self.proc.stdout], [], [], self.timeout_s)
+        assert ready, f"no answer from the CA client within {self.timeout_s} s"
+        line = self.proc.stdout.readline()
+        assert line, self.proc.stderr.read()
+        return line.strip()
+
+    def _ask(self, req: dict):
+        self.proc.stdin.write(json.dumps(req) + "\n")
+        self.proc.stdin.flush()
+        out = json.loads(self._line())
+        assert out["ok"], out
+        return out["result"]
+
+    def get(self, *names) -> dict:
+        return self._ask({"op": "get", "names": list(names)})
+
+    def value(self, name: str):
+        return self.get(name)[name]["value"]
+
+    def put(self, name: str, value) -> dict:
+        return self._ask({"op": "put", "name": name, "value": value})
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
 
 
 def caproto_cli(env, tool: str, *args) -> str:
@@ -147,17 +191,21 @@ class RosSide:
         self.probe = rclpy.create_node("epics_probe", context=self.ctx)
         self.ex.add_node(self.probe)
         self.t_g: list[tuple[int, float]] = []     # (stamp ns, value) of /rfgun/sensors/t_g
+        self.truth: list[tuple[int, float]] = []   # of /rfgun/truth/t_g
+        self.setpoint: list[tuple[int, float]] = []    # of /rfgun/setpoint
         from sensor_msgs.msg import Temperature
-        self.probe.create_subscription(Temperature, topics.SENSOR_TOPICS["t_g"], self._on_t_g,
-                                       topics.topic_qos(topics.SENSOR_TOPICS["t_g"]))
+        for topic, store in ((topics.SENSOR_TOPICS["t_g"], self.t_g), (topics.TRUTH_T_G, self.truth),
+                             (topics.SETPOINT, self.setpoint)):
+            self.probe.create_subscription(Temperature, topic, lambda m, s=store: self._on_temperature(s, m),
+                                           topics.topic_qos(topic))
         self.stop = threading.Event()
         self.lock = threading.Lock()
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
-    def _on_t_g(self, msg) -> None:
+    def _on_temperature(self, store, msg) -> None:
         with self.lock:
-            self.t_g.append((topics.stamp_to_ns(msg.header.stamp), msg.temperature))
+            store.append((topics.stamp_to_ns(msg.header.stamp), msg.temperature))
 
     def _spin(self) -> None:
         while not self.stop.is_set() and self.rclpy.ok(context=self.ctx):
@@ -260,13 +308,22 @@ def _nan_as_text(values):
 
 
 # ---- the gun through CA -----------------------------------------------------------------------------
-DURATION_S = 45
-SP_REQUEST = 61.36       # degC: +10 mK, ramped at the supervisor's 1 mK per plant s
+DURATION_S = 80
+SP_STEP_K = 0.020        # the operator's request over CA: +20 mK ...
+SP_RATE_K_PER_S = 1e-3   # ... ramped by the supervisor at its setpoint_rate_K_per_s (1 mK per plant s)
+RAMP_S = round(SP_STEP_K / SP_RATE_K_PER_S)      # 20 plant s
+SETTLED = (45, 60)       # plant s: 2.25 ramp durations after the request, before the T_g fault
 T1_FAULT = (10, 18)      # plant s: t_1 reads 500 degC (a "range" fault) -> HIHI/MAJOR
-TG_FAULT = (22, 32)      # plant s: t_g reads NaN -> INVALID; the PID's sensor check goes WARN after 3 s
+TG_FAULT = (60, 70)      # plant s: t_g reads NaN -> INVALID; the PID's sensor check goes WARN after 3 s
 
 
 def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
+    """The supervised graph (plant, LLRF, PID, the real supervisor) in real time at 5 ticks per
+    wall s, with the gateway: pyepics reads every PV with the map's metadata, monitors T_g at
+    the tick rate (every tick, in order), sees the alarm severities follow injected sensor faults;
+    a set point request of +20 mK put over CA before tick 0 is ramped by the supervisor at exactly
+    its rate (closed form, every tick) and the gun's true T_g follows it; one out of bounds is a
+    put error with the supervisor's reason; caproto-get agrees."""
     env, port = ca
     scn = _scenario(tmp_path, DURATION_S)
     pv_file = unthrottled_map(tmp_path)
@@ -278,19 +335,20 @@ def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
         "pid_controller": {"use_sim_time": True, "sensor_wait_s": 0.1},
         # the real supervisor (#12): publishes the set point, takes the operator requests
         "supervisor": {"scenario": str(scn), "use_sim_time": True, "manage_controllers": False,
-                       "stats_file": str(sup_stats)},
+                       "setpoint_rate_K_per_s": SP_RATE_K_PER_S, "stats_file": str(sup_stats)},
         # real time at 5x: 5 ticks per wall s, each answered well within its 0.2 s
         "plant_sim": {"scenario": str(scn), "autostart": False, "mode": "realtime", "rate_factor": 5.0,
                       "controller_node": "pid_controller", "linger_s": 2.0,
                       "sensor_faults": f"t_1:range:{T1_FAULT[0]}:{T1_FAULT[1]};t_g:nan:{TG_FAULT[0]}:{TG_FAULT[1]}"},
         "epics_gateway": {"server_port": port, "interfaces": "127.0.0.1", "pv_file": str(pv_file),
-                          "use_sim_time": True, "stats_file": str(stats)},
+                          "use_sim_time": True, "stats_file": str(stats), "nice": GATEWAY_NICE},
     }
     pf = tmp_path / "params.yaml"
     write_params(pf, params)
     la = Launcher(tmp_path, env, pf)
     ros = None
     mon = None
+    cli = None
     try:
         la.start("epics_gateway", "rfgun_ros.nodes.epics_gateway")
         la.start("llrf_emulator", "rfgun_ros.nodes.llrf_emulator")
@@ -299,23 +357,26 @@ def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
         la.start("plant_sim", "rfgun_ros.nodes.plant_sim")
         ros = RosSide(env)
         need = {topics.SENSOR_TOPICS["t_g"]: {"epics_gateway", "pid_controller", "epics_probe"},
-                topics.SENSOR_TOPICS["t_1"]: {"epics_gateway"}, topics.TRUTH_T_G: {"llrf_emulator", "epics_gateway"},
+                topics.SENSOR_TOPICS["t_1"]: {"epics_gateway"},
+                topics.TRUTH_T_G: {"llrf_emulator", "epics_gateway", "epics_probe"},
                 topics.FORWARD_POWER: {"plant_sim", "epics_gateway"}, topics.ACTUATORS: {"pid_controller"},
-                topics.CLOCK: {"supervisor"}, topics.SETPOINT: {"pid_controller", "epics_gateway"}}
+                topics.CLOCK: {"supervisor"}, topics.SETPOINT: {"pid_controller", "epics_gateway", "epics_probe"}}
         wait_for(lambda: all(n <= ros.subscribers(t) for t, n in need.items()) and not la.dead(), 60.0,
                  "graph discovery")
+        cli = CaClient(env)
+        # the gateway has read the supervisor's parameters: its interface is there
+        wait_for(lambda: cli.value("RFGUN:SP:REQ") == 61.35, 30.0, "SP:REQ = the supervisor's set point")
+        # operator requests to the real supervisor before tick 0: +20 mK, then one out of its bounds
+        put_ok = cli.put("RFGUN:SP:REQ", 61.35 + SP_STEP_K)
+        put_bad = cli.put("RFGUN:SP:REQ", 80.0)
+        last_bad = cli.value("RFGUN:GW:LAST_REQUEST")
         watched = ["RFGUN:T_G", "RFGUN:TICK:TIME", "RFGUN:T_1", "RFGUN:PID:SENSORS", "RFGUN:SP"]
         mon = Monitor(env, DURATION_S / 5.0 + 12.0, watched)
         ros.start_plant()
         # every PV of the map, read while the gun runs (a fresh read, not a monitor)
         wait_for(lambda: len(ros.t_g) >= 5, 30.0, "first ticks")
-        got = client(env, "get", *[p.name for p in smap.pvs])
+        got = cli.get(*[p.name for p in smap.pvs])
         cli_get = caproto_cli(env, "caproto-get", "RFGUN:T_G", "RFGUN:VALVE:RBV", "RFGUN:LLRF:PFOR")
-        # operator requests to the real supervisor: +10 mK (ramped at its setpoint_rate_K_per_s),
-        # then one out of its bounds
-        put_ok = client(env, "put", "RFGUN:SP:REQ", SP_REQUEST)
-        put_bad = client(env, "put", "RFGUN:SP:REQ", 80.0)
-        last_bad = client(env, "get", "RFGUN:GW:LAST_REQUEST")["RFGUN:GW:LAST_REQUEST"]["value"]
         plant = next(p for p in la.procs if p.name == "plant_sim")
         wait_for(lambda: plant.proc.poll() is not None, DURATION_S / 5.0 + 60.0, "the end of the scenario")
         assert plant.proc.returncode == 0, la.tail(plant)
@@ -324,11 +385,13 @@ def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
         if mon is not None and mon.proc.poll() is None:
             mon.proc.kill()
             mon.proc.wait(5)
+        if cli is not None:
+            cli.close()
         if ros is not None:
             ros.close()
         la.stop()
-    failed = [p.name for p in la.procs if p.proc.returncode not in (0, -2, None)]
-    assert not failed, "\n".join(la.tail(p) for p in la.procs)
+    failed = [(p.name, p.proc.returncode) for p in la.procs if p.proc.returncode not in (0, -2, None)]
+    assert not failed, f"{failed}\n" + "\n".join(la.tail(p) for p in la.procs)
 
     # ---- every PV read, with the map's units, precision and limits -------------------------------
     assert set(got) == {p.name for p in smap.pvs}
@@ -344,8 +407,8 @@ def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
                     assert g[key] == lim, (spec.name, key)
         if spec.type == "enum":
             assert g["enum_strs"] == list(spec.choices), spec.name
-    # sources that publish in this graph have a value; those that do not (supervisor, detuning and
-    # RF state before the RF helper's merge, the MPC) are INVALID/UDF, as never updated
+    # sources that publish in this graph have a value; those that do not (the MPC) are
+    # INVALID/UDF, as never updated
     live = {"RFGUN:T_G", "RFGUN:T_CW", "RFGUN:T_4", "RFGUN:VALVE:RBV", "RFGUN:VALVE:CMD", "RFGUN:LLRF:PFOR",
             "RFGUN:LLRF:PCAV", "RFGUN:T_G:TRUE", "RFGUN:HEATER:RBV", "RFGUN:TICK:TIME", "RFGUN:SP",
             "RFGUN:LLRF:DETUNE", "RFGUN:LLRF:RF_STATE", "RFGUN:MODE", "RFGUN:SP:REQ"}
@@ -382,14 +445,29 @@ def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
     assert 0 < i500[0] < len(t1) - 1 and all(e[1] == 0 for i, e in enumerate(t1) if i != i500[0])
     pid = [(e[0], e[1]) for e in events["RFGUN:PID:SENSORS"] if e[2] != UDF]
     assert _collapse(pid) == [(0, 0), (1, 1), (0, 0)]     # OK -> WARN (MINOR) -> OK
-    # ---- requests through the real supervisor: accepted, ramped into the set point; refused with its reason
+
+    # ---- the set point request over CA: accepted, ramped, followed; the other refused with its reason
     who = f"epics:{pwd.getpwuid(os.getuid()).pw_name}@{socket.gethostname()}"
     assert put_ok["normal"], put_ok
     assert put_bad["sent"] and put_bad["status"] == ECA_PUTFAIL, put_bad
     assert last_bad.startswith(f"refused RFGUN:SP:REQ = 80.0 from {who}: ") and "setpoint_max_degC" in last_bad
-    sp = [e[0] for e in events["RFGUN:SP"] if e[2] != UDF]
-    assert sp[0] == pytest.approx(61.35) and sp[-1] == pytest.approx(SP_REQUEST)      # the ramp's end
-    assert all(b >= a for a, b in zip(sp, sp[1:]))                                    # monotonic ramp
+    # the published set point in closed form: 61.35 degC + rate * t_k up to the target (reached
+    # after RAMP_S), one per tick; the SP PV posted each of its values once, in order
+    sp = dict(ros.setpoint)
+    assert sorted(sp) == ticks
+    expect = [min(61.35 + SP_RATE_K_PER_S * k, 61.35 + SP_STEP_K) for k in range(DURATION_S)]
+    np.testing.assert_allclose([sp[t] for t in ticks], expect, rtol=0, atol=1e-9)
+    assert _collapse([e[0] for e in events["RFGUN:SP"] if e[2] not in (UDF, TIMEOUT_STATUS)]) == \
+        _collapse([sp[t] for t in ticks])
+    # the gun follows: by the end of the ramp the true T_g has made more than half the step, and
+    # from 2.25 ramp durations on its mean is within 10 % of the step of the new set point and no
+    # reading is off by more than a quarter of the step (1 mK sensor noise drives the PID)
+    truth = dict(ros.truth)
+    assert sorted(truth) == ticks
+    assert truth[ticks[RAMP_S]] - 61.35 > SP_STEP_K / 2
+    settled = np.array([truth[ticks[k]] for k in range(*SETTLED)]) - (61.35 + SP_STEP_K)
+    assert abs(np.mean(settled)) < 0.1 * SP_STEP_K, settled
+    assert np.max(np.abs(settled)) < 0.25 * SP_STEP_K, settled
     audit = json.loads(sup_stats.read_text())["audit"]
     mine = [(r[1], r[2], r[4]) for r in audit if r[1] == who]
     assert mine == [(who, "setpoint_degC", True), (who, "setpoint_degC", False)]
@@ -405,9 +483,10 @@ def test_puts_go_through_the_supervisor_and_only_to_writable_pvs(tmp_path, ros_e
     stats = tmp_path / "gateway.json"
     # interfaces not given: the gateway takes EPICS_CAS_INTF_ADDR_LIST (127.0.0.1) of the environment
     write_params(tmp_path / "params.yaml", {"epics_gateway": {"server_port": port, "request_timeout_s": 10.0,
-                                                              "stats_file": str(stats)}})
+                                                              "stats_file": str(stats), "nice": GATEWAY_NICE}})
     la = Launcher(tmp_path, env, tmp_path / "params.yaml")
     ros = None
+    cli = None
     who = f"epics:{pwd.getpwuid(os.getuid()).pw_name}@{socket.gethostname()}"   # as libca announces them
     try:
         la.start("epics_gateway", "rfgun_ros.nodes.epics_gateway")
@@ -416,58 +495,61 @@ def test_puts_go_through_the_supervisor_and_only_to_writable_pvs(tmp_path, ros_e
         gw = next(p for p in la.procs if p.name == "epics_gateway")
         wait_for(lambda: f"on 127.0.0.1 port {port} (TCP {port}), beacons to 127.0.0.1:{port + 1}" in la.tail(gw, 50),
                  10.0, "the gateway's start line")
+        cli = CaClient(env)
         # no supervisor yet: the request is refused, with the reason
-        r = client(env, "put", "RFGUN:SP:REQ", 62.0)
+        r = cli.put("RFGUN:SP:REQ", 62.0)
         assert r["sent"] and r["status"] == ECA_PUTFAIL
-        last = client(env, "get", "RFGUN:GW:LAST_REQUEST")["RFGUN:GW:LAST_REQUEST"]["value"]
+        last = cli.value("RFGUN:GW:LAST_REQUEST")
         assert "/supervisor is not available" in last
 
         sup = make_standin_supervisor(ros.ctx)
         ros.add(sup)
         # the gateway reads the supervisor's parameters once it is there
-        wait_for(lambda: client(env, "get", "RFGUN:SP:REQ")["RFGUN:SP:REQ"]["value"] == 61.35, 30.0,
+        wait_for(lambda: cli.value("RFGUN:SP:REQ") == 61.35, 30.0,
                  "SP:REQ = the supervisor's set point")
         # in bounds: accepted, in one atomic call that names the client
-        r = client(env, "put", "RFGUN:SP:REQ", 62.5)
+        r = cli.put("RFGUN:SP:REQ", 62.5)
         assert r["status"] == 1 and r["normal"], r
         assert sup.calls[-1] == ({"requested_by": who, "setpoint_degC": 62.5}, True, "")
         assert sup.get_parameter("setpoint_degC").value == 62.5
         assert sup.get_parameter("requested_by").value == who
-        got = client(env, "get", "RFGUN:SP:REQ", "RFGUN:GW:LAST_REQUEST")
+        got = cli.get("RFGUN:SP:REQ", "RFGUN:GW:LAST_REQUEST")
         assert got["RFGUN:SP:REQ"]["value"] == 62.5 and got["RFGUN:SP:REQ"]["severity"] == 0
-        assert client(env, "get", "RFGUN:VALVE:MANUAL")["RFGUN:VALVE:MANUAL"]["value"] == 0.44   # read back
+        assert cli.value("RFGUN:VALVE:MANUAL") == 0.44   # read back
         assert got["RFGUN:GW:LAST_REQUEST"]["value"] == f"accepted RFGUN:SP:REQ = 62.5 from {who}"
         # out of bounds: the supervisor refuses; a put error, the reason on GW:LAST_REQUEST
         n_calls = len(sup.calls)
-        r = client(env, "put", "RFGUN:SP:REQ", 80.0)
+        r = cli.put("RFGUN:SP:REQ", 80.0)
         assert r["sent"] and r["status"] == ECA_PUTFAIL, r
         reason = "setpoint_degC = 80 degC outside [58, 65] degC (setpoint_min_degC/setpoint_max_degC)"
         assert sup.calls[n_calls:] == [({"requested_by": who, "setpoint_degC": 80.0}, False, reason)]
         assert sup.get_parameter("setpoint_degC").value == 62.5
-        got = client(env, "get", "RFGUN:SP:REQ", "RFGUN:GW:LAST_REQUEST")
+        got = cli.get("RFGUN:SP:REQ", "RFGUN:GW:LAST_REQUEST")
         assert got["RFGUN:GW:LAST_REQUEST"]["value"] == f"refused RFGUN:SP:REQ = 80.0 from {who}: {reason}"
         assert got["RFGUN:SP:REQ"]["value"] == 62.5 and got["RFGUN:SP:REQ"]["severity"] == 0   # no WRITE alarm
         # caproto's client: the put error carries the reason itself
         out = caproto_cli(env, "caproto-put", "RFGUN:SP:REQ", "70")
         assert "ECA_PUTFAIL" in out and "setpoint_degC = 70 degC outside [58, 65] degC" in out, out
         # the mode request: an enum of the supervisor's modes
-        r = client(env, "put", "RFGUN:MODE:REQ", 3)
+        r = cli.put("RFGUN:MODE:REQ", 3)
         assert r["normal"], r
         assert sup.get_parameter("mode").value == "HOLD"
-        wait_for(lambda: client(env, "get", "RFGUN:MODE:REQ")["RFGUN:MODE:REQ"]["value"] == "HOLD", 10.0,
+        wait_for(lambda: cli.value("RFGUN:MODE:REQ") == "HOLD", 10.0,
                  "MODE:REQ readback")
         # a change made with ROS tools shows on the PV (parameter events)
         from rclpy.parameter import Parameter
         sup.set_parameters([Parameter("setpoint_degC", value=63.0)])
-        wait_for(lambda: client(env, "get", "RFGUN:SP:REQ")["RFGUN:SP:REQ"]["value"] == 63.0, 10.0,
+        wait_for(lambda: cli.value("RFGUN:SP:REQ") == 63.0, 10.0,
                  "SP:REQ follows ros2 param set")
         # every other PV is read-only: libca refuses (no write access), the server refuses too
-        r = client(env, "put", "RFGUN:T_G", 3.0)
+        r = cli.put("RFGUN:T_G", 3.0)
         assert not r["sent"] and r["message"] == "Write access denied"
         out = caproto_cli(env, "caproto-put", "RFGUN:VALVE:CMD", "1.0")
         assert "ECA_PUTFAIL" in out and "RFGUN:VALVE:CMD is read-only" in out, out
         assert len(sup.calls) == n_calls + 4      # 80 degC, 70 degC, HOLD, 63 degC: nothing else reached it
     finally:
+        if cli is not None:
+            cli.close()
         if ros is not None:
             ros.close()
         la.stop()
@@ -478,31 +560,40 @@ def test_puts_go_through_the_supervisor_and_only_to_writable_pvs(tmp_path, ros_e
 
 
 # ---- start-up validation ----------------------------------------------------------------------------------
-@pytest.mark.parametrize("extra,words", [
+BAD_CONFIGURATIONS = [
     (["-p", "interfaces:=0.0.0.0"], ["interfaces", "0.0.0.0", "every interface"]),
     (["-p", "interfaces:=10.255.254.253"], ["interfaces", "10.255.254.253", "not an address of this host"]),
     (["-p", "server_port:=70000"], ["server_port", "70000", "1..65535"]),
     (["-p", "pv_file:=/nonexistent/pvs.yaml"], ["/nonexistent/pvs.yaml", "cannot read"]),
-])
-def test_bad_configuration_is_one_line_and_exit_2(ros_env, extra, words):
-    out = subprocess.run([sys.executable, "-m", "rfgun_ros.nodes.epics_gateway", "--ros-args", *extra],
-                         env=ros_env, capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2, out.stdout + out.stderr
-    text = (out.stdout + out.stderr).strip()
-    assert text.startswith("error: ") and "Traceback" not in text and len(text.splitlines()) == 1, text
-    for w in words:
-        assert w in text, text
+    (["-p", "nice:=-5"], ["nice", "-5", "0..19"]),
+]
 
 
-def test_bad_pv_map_names_the_pv(ros_env, tmp_path):
+def test_bad_configuration_is_one_line_and_exit_2(ros_env, tmp_path):
+    """Each mistake (the gateway started once per case, all at the same time) is one line naming
+    the parameter and the value, no traceback, exit code 2; a PV map with a wrong limit names the PV."""
     doc = yaml.safe_load(config_path("epics_pvs.yaml").read_text(encoding="utf-8"))
     doc["pvs"][0]["limits"]["hi"] = 99.0
     bad = tmp_path / "pvs.yaml"
     bad.write_text(yaml.safe_dump(doc), encoding="utf-8")
-    out = subprocess.run([sys.executable, "-m", "rfgun_ros.nodes.epics_gateway", "--ros-args",
-                          "-p", f"pv_file:={bad}"], env=ros_env, capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2
-    assert f"error: PV map {bad}: PV RFGUN:T_G: limits.hi = 99 > limits.hihi = 77" in out.stdout
+    cases = [*BAD_CONFIGURATIONS,
+             (["-p", f"pv_file:={bad}"], [f"error: PV map {bad}: PV RFGUN:T_G: limits.hi = 99 > limits.hihi = 77"])]
+    procs = [subprocess.Popen([sys.executable, "-m", "rfgun_ros.nodes.epics_gateway", "--ros-args", *extra],
+                              env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for extra, _words in cases]
+    try:
+        outs = [p.communicate(timeout=120) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(5)
+    for p, (out, err), (extra, words) in zip(procs, outs, cases):
+        assert p.returncode == 2, (extra, out + err)
+        text = (out + err).strip()
+        assert text.startswith("error: ") and "Traceback" not in text and len(text.splitlines()) == 1, text
+        for w in words:
+            assert w in text, text
 
 
 # ---- a stalled client ---------------------------------------------------------------------------------
@@ -519,18 +610,23 @@ def _tcp_queues(port: int) -> list[int]:
     return out
 
 
+CHUNK = 500
+
+
 def test_a_stalled_client_holds_up_neither_the_gateway_nor_other_clients(tmp_path, ros_env, ca):
     """A CA client that stops reading (its callback thread blocks for good) while the gateway
-    gets N messages at 500 per wall s (5x the lockstep tick rate; a faster burst would overrun the
-    KEEP_LAST history of any slow reader, which is DDS, not the gateway), every PV unthrottled:
-    the gateway's ROS side still takes every message, another client still gets the updates in order up to the
-    last one, and the stalled connection has data queued (so it really stalled)."""
+    gets N messages in chunks of CHUNK at 500 per wall s (5x the lockstep tick rate), each chunk
+    sent once the gateway posted the last one (a fresh read; a burst longer than the KEEP_LAST
+    history of a reader starved of CPU by a loaded host would lose messages in DDS, not in the
+    gateway), every PV unthrottled: the gateway's ROS side still takes every message, another
+    client still gets the updates in order up to the last one, and the stalled connection has
+    data queued (so it really stalled)."""
     env, port = ca
     n = 3000
     stats = tmp_path / "gateway.json"
     write_params(tmp_path / "params.yaml", {"epics_gateway": {
         "server_port": port, "interfaces": "127.0.0.1", "pv_file": str(unthrottled_map(tmp_path)),
-        "stats_file": str(stats)}})
+        "stats_file": str(stats), "nice": GATEWAY_NICE}})
     la = Launcher(tmp_path, env, tmp_path / "params.yaml")
     ros = None
     stall = None
@@ -545,13 +641,16 @@ def test_a_stalled_client_holds_up_neither_the_gateway_nor_other_clients(tmp_pat
         stall = subprocess.Popen([sys.executable, str(CLIENT), "stall", "RFGUN:T_G", "RFGUN:TICK:TIME"], env=env,
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert stall.stdout.readline().strip() == "READY"
-        mon = Monitor(env, 25.0, ["RFGUN:TICK:TIME"])
-        for k in range(1, n + 1):
-            pub.publish(topics.temperature(k * 1_000_000_000, 61.0 + k * 1e-6, 1e-6, "t_g"))
-            time.sleep(0.002)
+        mon = Monitor(env, 300.0, ["RFGUN:TICK:TIME"])
+        cli = CaClient(env)
+        for k0 in range(0, n, CHUNK):
+            for k in range(k0 + 1, k0 + CHUNK + 1):
+                pub.publish(topics.temperature(k * 1_000_000_000, 61.0 + k * 1e-6, 1e-6, "t_g"))
+                time.sleep(0.002)
+            # the gateway posted the chunk's last value (a fresh read) while the stalled client stalls
+            wait_for(lambda k=k: cli.value("RFGUN:TICK:TIME") == float(k), 30.0, f"message {k} on a fresh read")
+        cli.close()
         wait_for(lambda: len(ros.t_g) >= n, 60.0, "the probe got every message")
-        wait_for(lambda: client(env, "get", "RFGUN:TICK:TIME")["RFGUN:TICK:TIME"]["value"] == float(n), 30.0,
-                 "the last value on a fresh read")
         queued = _tcp_queues(port)
         events = mon.result(timeout_s=60.0)["RFGUN:TICK:TIME"]
         assert stall.poll() is None          # still connected, still stalled
