@@ -20,7 +20,9 @@ session (``CONFIG_SCHED_AUTOGROUP``: nice then only ranks tasks *within* one ses
 the process's own session group when the process leads its own session (as under ``rfgun sim``)
 -- never a session it shares with other processes (``ros2 launch``, a shell), whose nodes would
 be slowed too. The control loop's processes then always get the CPU first; the gateway and
-its CA clients take what is left.
+its CA clients take what is left. At shutdown :func:`restore_priority` asks for the old values
+back (allowed to root, or within RLIMIT_NICE), so that a gateway starved on an overloaded host
+still stops within a launcher's stop time.
 """
 from __future__ import annotations
 
@@ -79,6 +81,9 @@ class Pacer:
         return max(min(paced) / 4.0, 0.005) if paced else None
 
 
+_SAVED: dict = {}     # what lower_priority changed: {"threads": {tid: nice}, "group": nice or None}
+
+
 def lower_priority(nice: int, *, proc: Path = Path("/proc")) -> str:
     """Raise the nice value of every thread of this process to at least ``nice`` (0..19), and of
     its session's scheduling group if the process leads its session. Returns what was done
@@ -88,10 +93,13 @@ def lower_priority(nice: int, *, proc: Path = Path("/proc")) -> str:
     if nice == 0:
         return "scheduling priority unchanged (nice 0)"
     done = 0
+    saved = _SAVED.setdefault("threads", {})
     for task in (proc / "self" / "task").iterdir():
         tid = int(task.name)
         try:
-            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
+            cur = os.getpriority(os.PRIO_PROCESS, tid)
+            if cur < nice:
+                saved.setdefault(tid, cur)
                 os.setpriority(os.PRIO_PROCESS, tid, nice)
             done += 1
         except (ProcessLookupError, PermissionError):   # a thread that just ended
@@ -110,7 +118,36 @@ def lower_priority(nice: int, *, proc: Path = Path("/proc")) -> str:
         return text + ("; the session's scheduling group is shared with other processes and left as it is "
                        "(start the gateway in its own session, e.g. with setsid, for the full effect)")
     try:
+        old = int(group.read_text().split()[-1])
         group.write_text(f"{nice}\n")
-    except OSError as exc:
-        return text + f"; session scheduling group unchanged ({exc.strerror})"
+        _SAVED.setdefault("group", old)
+    except (OSError, ValueError) as exc:
+        return text + f"; session scheduling group unchanged ({getattr(exc, 'strerror', exc)})"
     return text + f" and on its own session's scheduling group ({group.read_text().strip()})"
+
+
+def restore_priority(*, proc: Path = Path("/proc")) -> bool:
+    """Give every thread (threads started since get the old value of the main thread) and the
+    session group the priority they had before :func:`lower_priority`, where allowed (raising
+    a priority needs root or RLIMIT_NICE). True if everything was restored."""
+    threads = _SAVED.get("threads", {})
+    base = threads.get(os.getpid())
+    ok = True
+    for task in (proc / "self" / "task").iterdir():
+        tid = int(task.name)
+        old = threads.get(tid, base)
+        if old is None:
+            continue
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, old)
+        except ProcessLookupError:
+            continue
+        except PermissionError:
+            ok = False
+    group = _SAVED.get("group")
+    if group is not None:
+        try:
+            (proc / "self" / "autogroup").write_text(f"{group}\n")
+        except OSError:
+            ok = False
+    return ok

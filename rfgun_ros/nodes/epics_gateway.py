@@ -42,7 +42,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 
 from rfgun_ros import topics
 from rfgun_ros.bridge.ca_server import CaServer, check_port, parse_interfaces
-from rfgun_ros.bridge.pacing import Pacer, lower_priority, topic_interval_s
+from rfgun_ros.bridge.pacing import Pacer, lower_priority, restore_priority, topic_interval_s
 from rfgun_ros.bridge.signal_map import (DiagnosticSource, PvSpec, diagnostic_value,
                                          load_signal_map, message_value, to_update)
 from rfgun_ros.errors import ConfigError
@@ -333,6 +333,7 @@ class EpicsGateway(ParamNode):
                                 "superseded": f.superseded} for n, f in self.server.filters.items()}}
 
     def shutdown_hook(self) -> None:
+        restore_priority()    # where allowed: stop within a launcher's stop time on a loaded host
         server = getattr(self, "server", None)
         if server is not None:
             server.stop()

@@ -62,7 +62,7 @@ def test_nothing_paced_needs_no_wake_up():
 
 _CHILD = """
 import json, os, threading, time
-from rfgun_ros.bridge.pacing import lower_priority
+from rfgun_ros.bridge.pacing import lower_priority, restore_priority
 ev = threading.Event()
 t = threading.Thread(target=ev.wait, daemon=True)    # a thread that exists before: it is niced too
 t.start()
@@ -72,7 +72,11 @@ late = []
 t2 = threading.Thread(target=lambda: late.append(os.getpriority(os.PRIO_PROCESS, 0)))  # inherits
 t2.start(); t2.join()
 group = open('/proc/self/autogroup').read().strip() if os.path.exists('/proc/self/autogroup') else ''
-print(json.dumps({"text": text, "nices": list(nices.values()), "late": late[0], "group": group}))
+restored = restore_priority()
+after = [os.getpriority(os.PRIO_PROCESS, int(x)) for x in os.listdir('/proc/self/task')]
+group_after = open('/proc/self/autogroup').read().strip() if os.path.exists('/proc/self/autogroup') else ''
+print(json.dumps({"text": text, "nices": list(nices.values()), "late": late[0], "group": group,
+                  "restored": restored, "after": after, "group_after": group_after}))
 ev.set()
 """
 
@@ -91,6 +95,14 @@ def test_every_thread_is_niced_and_only_an_own_session_group(own_session):
     else:     # the group of this test's session (pytest's) is left alone
         assert "shared with other processes" in r["text"], r
         assert r["group"] == Path("/proc/self/autogroup").read_text().strip()
+    # at shutdown: the old priority back where allowed (root, or RLIMIT_NICE)
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    if r["restored"]:
+        assert set(r["after"]) == {base}, r
+        if own_session and r["group_after"]:
+            assert r["group_after"].endswith(" nice 0"), r
+    else:
+        assert os.geteuid() != 0, r
 
 
 def test_nice_zero_changes_nothing_and_out_of_range_is_refused():

@@ -667,3 +667,30 @@ def test_a_stalled_client_holds_up_neither_the_gateway_nor_other_clients(tmp_pat
     assert max(queued) > 10_000 and min(queued) == 0, queued
     st = json.loads(stats.read_text())
     assert st["messages"][topics.SENSOR_TOPICS["t_g"]] == n
+
+
+# ---- rfgun sim --epics-port ------------------------------------------------------------------------------
+def test_rfgun_sim_starts_the_gateway_with_the_graph(tmp_path, ros_env, ca):
+    """``rfgun sim SCENARIO --epics-port PORT`` (lockstep, 30 ticks, the shipped PV map): the run is
+    complete (exit 0, the bag holds every published message), the gateway served on 127.0.0.1 at
+    PORT at the shipped nice value in its own session's scheduling group, was subscribed before
+    tick 0 (rfgun sim waited for it: it took the first tick's messages of every topic the graph
+    publishes) and exited cleanly with the other nodes."""
+    env, port = ca
+    n = 30
+    scn = _scenario(tmp_path, n)
+    run_dir = tmp_path / "run"
+    res = subprocess.run([sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", "pid",
+                          "--run-dir", str(run_dir), "--no-plot", "--epics-port", str(port)], env=env,
+                         capture_output=True, text=True, timeout=240)
+    assert res.returncode == 0, f"rfgun sim failed ({res.returncode}):\n{res.stdout}\n{res.stderr}"
+    log = (run_dir / "epics_gateway.log").read_text()
+    assert f"on 127.0.0.1 port {port} (TCP {port}), beacons to 127.0.0.1:{port + 1}" in log
+    assert "nice 10 on" in log and "own session's scheduling group" in log and "nice 10)" in log, log
+    st = json.loads((run_dir / "epics_gateway.stats.json").read_text())
+    # the topics this graph publishes (no MPC prediction is read; detuning and RF state come from the LLRF)
+    published = set(topics.OPTIONAL_SUBSCRIPTIONS["epics_gateway"]) - {topics.CLOCK, topics.DIAGNOSTICS}
+    assert set(st["messages"]) >= published, st["messages"]
+    # paced (10 Hz) at up to ~100 ticks per wall s: at least the first tick's message, at most all
+    assert all(1 <= st["messages"][t] <= n for t in published), st["messages"]
+    assert st["counts"]["posted"] > 0
