@@ -138,7 +138,7 @@ def ros_args(pf):
     return ["--ros-args", "--params-file", str(pf)]
 
 
-def wait_ready(p, what, timeout_s=60.0):
+def wait_ready(p, what, timeout_s=600.0):
     """A monitor client prints READY once connected."""
     end = time.monotonic() + timeout_s
     line = p.stdout.readline()
@@ -157,7 +157,7 @@ class Probe:
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
 
-    def wait_subscribed(self, topic, names, timeout_s=60.0):
+    def wait_subscribed(self, topic, names, timeout_s=300.0):
         end = time.monotonic() + timeout_s
         while not names <= {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}:
             if time.monotonic() > end:
@@ -167,7 +167,7 @@ class Probe:
     def start_plant(self):
         from std_srvs.srv import Trigger
         cli = self.node.create_client(Trigger, "/plant_sim/start")
-        if not cli.wait_for_service(timeout_sec=30.0):
+        if not cli.wait_for_service(timeout_sec=300.0):
             raise RuntimeError("/plant_sim/start not available")
         fut = cli.call_async(Trigger.Request())
         self.ex.spin_until_future_complete(fut, timeout_sec=10.0)
@@ -190,19 +190,22 @@ def scenario(tmp: Path, ticks: int) -> Path:
 
 
 # ---- 1. latency ------------------------------------------------------------------------------------------
-def latency_run(tmp: Path, env: dict, port: int, ticks: int) -> dict:
+def latency_run(tmp: Path, env: dict, port: int, ticks: int, gateway_nice: int = 10, tag: str = "") -> dict:
     """Run 1: p50/p99/max of T_g publish -> pyepics callback, ms."""
     scn = scenario(tmp, ticks)
-    pf = tmp / "latency.yaml"
+    pf = tmp / f"latency{tag}.yaml"
     pf.write_text(yaml.safe_dump({
         "llrf_emulator": {"ros__parameters": {"scenario": str(scn), "use_sim_time": True}},
         "mpc_controller": {"ros__parameters": {"scenario": str(scn), "use_sim_time": True}},
         "supervisor": {"ros__parameters": {"scenario": str(scn), "use_sim_time": True, "manage_controllers": False}},
         "plant_sim": {"ros__parameters": {"scenario": str(scn), "autostart": False, "mode": "realtime",
                                           "rate_factor": 5.0, "linger_s": 1.0, "controller_node": "mpc_controller"}},
-        "epics_gateway": {"ros__parameters": {"server_port": port, "interfaces": "127.0.0.1"}}}))
-    pub_file = tmp / "pub_times.json"
-    procs = Procs(dict(env, BENCH_PUB_TIMES=str(pub_file)), tmp)
+        "epics_gateway": {"ros__parameters": {"server_port": port, "interfaces": "127.0.0.1",
+                                              "nice": gateway_nice}}}))
+    pub_file = tmp / f"pub_times{tag}.json"
+    run_dir = tmp / f"latency{tag}"
+    run_dir.mkdir()
+    procs = Procs(dict(env, BENCH_PUB_TIMES=str(pub_file)), run_dir)
     probe = Probe(int(env["ROS_DOMAIN_ID"]))
     mon_out = ""
     try:
@@ -332,6 +335,9 @@ def main(argv=None) -> int:
     ap.add_argument("--max-rate-hz", type=float, help="rate limit of every PV for the tick-time runs "
                     "(default: the shipped map's)")
     ap.add_argument("--no-latency", action="store_true", help="skip the latency run")
+    ap.add_argument("--latency-nice", default="", help="comma-separated gateway nice values for the latency "
+                    "runs, interleaved (default: --gateway-nice only)")
+    ap.add_argument("--latency-repeats", type=int, default=1)
     ap.add_argument("--stalled-repeats", type=int, default=2,
                     help="pairs of runs: 0 clients vs clients-1 + one client that stops reading")
     ap.add_argument("--client-nice", type=int, default=19,
@@ -347,18 +353,25 @@ def main(argv=None) -> int:
                ROS_LOG_DIR=str(tmp / "ros_log"),
                EPICS_CA_ADDR_LIST="127.0.0.1", EPICS_CA_AUTO_ADDR_LIST="NO", EPICS_CAS_INTF_ADDR_LIST="127.0.0.1",
                EPICS_CA_SERVER_PORT=str(port), EPICS_CA_REPEATER_PORT=str(port + 1), PYTHONUNBUFFERED="1",
-               RFGUN_CA_CONNECT_S="60")
+               RFGUN_CA_CONNECT_S="300")
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     rep = Procs(env, tmp)
     rep.start("repeater", [sys.executable, "-c", "from caproto.sync.repeater import run; run(host='127.0.0.1')"])
     try:
-        lat = None if a.no_latency else latency_run(tmp, env, port, a.latency_ticks)
         pvf = pv_map(tmp, a.max_rate_hz)
-        if lat:
-            print(f"monitor latency T_g (plant publish -> pyepics callback), real time 5 ticks/s, {lat['matched']} "
-                  f"of {lat['ticks']} ticks matched: p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms, "
-                  f"max {lat['max_ms']:.2f} ms", flush=True)
+        nices = [int(x) for x in a.latency_nice.split(",") if x.strip()] or [a.gateway_nice]
+        lats = {nv: [] for nv in nices}
+        lat = None
+        for r in range(0 if a.no_latency else a.latency_repeats):
+            for nv in nices:       # interleaved
+                lat = latency_run(tmp, env, port, a.latency_ticks, nv, f"_{r}_nice{nv}")
+                lats[nv].append(lat)
+                print(f"monitor latency T_g (plant publish -> pyepics callback), real time 5 ticks/s, gateway "
+                      f"nice {nv}: {lat['matched']} of {lat['ticks']} ticks matched: p50 {lat['p50_ms']:.2f} ms, "
+                      f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms", flush=True)
+        if a.repeats == 0:
+            return 0
         main_k = f"gateway + {a.clients} clients"
         # (clients, gateway, stalled, client nice)
         cfg = {"no gateway": (0, False, 0, 0), "gateway + 0 clients": (0, True, 0, 0),
@@ -390,7 +403,7 @@ def main(argv=None) -> int:
         print(f"ratio {a.clients} clients / 0 clients: wall {med[main_k][0] / ref[0]:.3f} (per repeat: "
               + ", ".join(f"{p:.3f}" for p in pairs) + f"), loop CPU {med[main_k][1] / ref[1]:.3f} (goal <= 1.05); "
               f"gateway + 0 clients / no gateway: wall {ref[0] / med['no gateway'][0]:.3f}")
-        (tmp / "result.json").write_text(json.dumps({"latency": lat, "runs": runs}))
+        (tmp / "result.json").write_text(json.dumps({"latency": {str(k): v for k, v in lats.items()}, "runs": runs}))
         print(f"details: {tmp}")
     finally:
         rep.stop()

@@ -131,7 +131,7 @@ class CaServer:
         os.environ["EPICS_CAS_AUTO_BEACON_ADDR_LIST"] = "NO"
         os.environ["EPICS_CAS_BEACON_ADDR_LIST"] = " ".join(self.beacon_addresses)
 
-    def start(self, timeout_s: float = 10.0) -> None:
+    def start(self, timeout_s: float = 30.0) -> None:
         """Start the server thread; return once it listens. ConfigError if it cannot bind."""
         self._environment()
         self.pvdb = self._make_pvdb()

@@ -124,8 +124,6 @@ class EpicsGateway(ParamNode):
 
     def __init__(self):
         super().__init__("epics_gateway")
-        # first, before the CA thread starts (threads inherit the nice value of their creator)
-        self.priority = lower_priority(self.p("nice"))
         self.smap = load_signal_map(self.p("pv_file") or None, simulation=self.p("simulation"))
         iface_text = self.p("interfaces") or os.environ.get("EPICS_CAS_INTF_ADDR_LIST", "") or DEFAULT_INTERFACE
         try:
@@ -170,7 +168,6 @@ class EpicsGateway(ParamNode):
         if self.server.tcp_port != port:
             self.get_logger().warning(f"TCP port {port} is taken: serving TCP on {self.server.tcp_port} "
                                       f"(clients find it through the UDP search on {port})")
-        self.get_logger().info(self.priority)
         self.get_logger().info(f"serving {len(self.smap.pvs)} PVs ({self.smap.source_file}) on "
                                f"{' '.join(interfaces)} port {port} (TCP {self.server.tcp_port}), beacons to "
                                f"{' '.join(beacons)}:{bport}; writable: "
@@ -202,6 +199,10 @@ class EpicsGateway(ParamNode):
         if self.param_pvs:
             self.create_timer(1.0, self._read_parameters, clock=steady)
         self.create_timer(self.p("diagnostics_period_s"), self._diagnostics, clock=steady)
+        # last: start-up at the normal priority (the CA server binds within its time-out on a loaded
+        # host), then every thread (DDS, CA) niced; threads started later inherit it
+        self.priority = lower_priority(self.p("nice"))
+        self.get_logger().info(self.priority)
 
     # ---- topics -> PVs -------------------------------------------------------------------------
     def _on_msg(self, topic: str, specs: list[PvSpec], msg) -> None:

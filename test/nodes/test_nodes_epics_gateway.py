@@ -673,16 +673,17 @@ def test_a_stalled_client_holds_up_neither_the_gateway_nor_other_clients(tmp_pat
 def test_rfgun_sim_starts_the_gateway_with_the_graph(tmp_path, ros_env, ca):
     """``rfgun sim SCENARIO --epics-port PORT`` (lockstep, 30 ticks, the shipped PV map): the run is
     complete (exit 0, the bag holds every published message), the gateway served on 127.0.0.1 at
-    PORT at the shipped nice value in its own session's scheduling group, was subscribed before
-    tick 0 (rfgun sim waited for it: it took the first tick's messages of every topic the graph
-    publishes) and exited cleanly with the other nodes."""
+    PORT at the shipped nice value in its own session's scheduling group, was subscribed to every
+    topic the graph publishes before tick 0 (rfgun sim waits for it: it took messages of each) and
+    wrote its counts at exit with the other nodes ("--startup-timeout": a loaded host)."""
     env, port = ca
     n = 30
     scn = _scenario(tmp_path, n)
     run_dir = tmp_path / "run"
     res = subprocess.run([sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", "pid",
-                          "--run-dir", str(run_dir), "--no-plot", "--epics-port", str(port)], env=env,
-                         capture_output=True, text=True, timeout=240)
+                          "--run-dir", str(run_dir), "--no-plot", "--epics-port", str(port),
+                          "--startup-timeout", "180"], env=env,
+                         capture_output=True, text=True, timeout=400)
     assert res.returncode == 0, f"rfgun sim failed ({res.returncode}):\n{res.stdout}\n{res.stderr}"
     log = (run_dir / "epics_gateway.log").read_text()
     assert f"on 127.0.0.1 port {port} (TCP {port}), beacons to 127.0.0.1:{port + 1}" in log
