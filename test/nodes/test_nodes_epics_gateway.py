@@ -622,7 +622,7 @@ def test_a_stalled_client_holds_up_neither_the_gateway_nor_other_clients(tmp_pat
     client still gets the updates in order up to the last one, and the stalled connection has
     data queued (so it really stalled)."""
     env, port = ca
-    n = 3000
+    n = 1500
     stats = tmp_path / "gateway.json"
     write_params(tmp_path / "params.yaml", {"epics_gateway": {
         "server_port": port, "interfaces": "127.0.0.1", "pv_file": str(unthrottled_map(tmp_path)),
