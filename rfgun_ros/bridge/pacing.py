@@ -6,8 +6,8 @@ No rclpy, no caproto here (the node, rfgun_ros/nodes/epics_gateway.py, is the ad
 many messages of its topic. :class:`Pacer` says, per topic, when the gateway may take the next
 one: a topic whose PVs all have a rate limit gets the shortest of their intervals; after a
 message is taken the topic's subscription is left out of the executor's wait set until the
-interval has passed. Meanwhile DDS keeps only the newest sample in the reader (KEEP_LAST 1,
-RELIABLE: the writer never waits for it), so the next take is the latest value, and the
+interval has passed. Meanwhile DDS keeps only the newest sample in the reader (KEEP_LAST 1; BEST_EFFORT,
+so that a reader short of CPU never makes the loop's writers resend), so the next take is the latest value, and the
 messages in between cost the gateway no Python work at all (no wake-up, no take, no
 deserialisation). A topic with a PV of ``max_rate_hz: 0`` (every update) is never paced. When
 messages are sparse (real time: one per tick) every message is taken at once, so the monitor

@@ -9,7 +9,7 @@ server in its own thread -- the ROS executor never waits for a CA client.
 
 Keeping off the control loop's back (rfgun_ros.bridge.pacing, docs/control_system.md): a topic
 whose PVs all have a rate limit is *paced* -- its subscription keeps only the newest sample
-(KEEP_LAST 1) and, after a take, stays out of the executor's wait set until the PVs' interval
+(BEST_EFFORT, KEEP_LAST 1) and, after a take, stays out of the executor's wait set until the PVs' interval
 has passed (:class:`PacedGroup`), so a fast lockstep run costs the gateway the map's rates, not
 the tick rate; and the whole process runs at a lower CPU priority (``nice``), so that the
 loop's processes always get the CPU first on a shared host.
@@ -36,7 +36,7 @@ from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterType, Paramet
 from rcl_interfaces.srv import GetParameters, SetParametersAtomically
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.qos import HistoryPolicy, qos_profile_parameter_events
+from rclpy.qos import HistoryPolicy, ReliabilityPolicy, qos_profile_parameter_events
 
 from diagnostic_msgs.msg import DiagnosticArray
 
@@ -181,8 +181,11 @@ class EpicsGateway(ParamNode):
             cls = topics.msg_class(specs[0].source.msg_type)
             qos = topics.topic_qos(topic) if topic in topics.TOPIC_BY_NAME else topics.qos("data")
             interval = topic_interval_s(specs)
-            if interval > 0:    # only the newest sample is wanted: DDS drops the rest in the reader
+            if interval > 0:
+                # only the newest sample is wanted: DDS drops the rest in the reader; best effort, so
+                # that a gateway short of CPU never makes the loop's writers resend to it
                 qos.history, qos.depth = HistoryPolicy.KEEP_LAST, 1
+                qos.reliability = ReliabilityPolicy.BEST_EFFORT
             sub = self.create_subscription(cls, topic, lambda m, s=specs, t=topic: self._on_msg(t, s, m), qos,
                                            callback_group=paced if interval > 0 else None)
             self.pacer.add(sub, interval)
