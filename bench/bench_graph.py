@@ -1,20 +1,26 @@
-"""Closed loop in lockstep as four processes (plant, LLRF, controller, recorder) for 1 h of plant
-time: real-time factor and wall time per tick (one lockstep round trip plant -> LLRF and
-controller -> plant, plus the plant step), against a baseline in the same run: the same loop
-in one process (rfgun_ros.loop.run_closed_loop, identical ticks), which has no messaging.
-Where the time goes: the CPU time of every node process per tick (from the nodes' stats files,
-start-up included) and the messages each published per tick. The graph is CPU-bound: on 2 cores
-the CPU per tick of all nodes is about twice the wall time per tick (2026-12-13: 7.1 ms CPU, 3.5
-ms wall; the LLRF emulator spends 1.1 ms on ~4 callbacks and 1 message: rclpy's executor, not the
-physics, is the cost), so 1000x (1 ms per tick) would need ~3.5x less CPU per message.
+"""Closed loop in lockstep, the supervised graph of `rfgun sim` (plant_sim, llrf_emulator,
+supervisor, mpc_controller active, pid_controller inactive, mcap_recorder with flow control), on
+the default scenario cut to ``--hours`` of plant time: real-time factor of the plant's tick loop
+with the supervisor in the loop, against baselines in the same run, interleaved round by round
+(the machine is shared: only ratios within one run mean something):
 
-    .venv/bin/python bench/bench_graph.py [--controller pid|mpc] [--hours 1]
+* ``events``: the nodes as shipped (rclpy's EventsExecutor, rfgun_ros.nodes.common.make_executor);
+* ``single``: the same graph with ``RFGUN_EXECUTOR=single`` (rclpy's SingleThreadedExecutor, the
+  executor before; 151x measured with it on 2026-12-19);
+* ``inprocess``: the same ticks in one process without messaging (rfgun_ros.loop.run_closed_loop).
+
+Where the time goes: the CPU time of every node process per tick (from the nodes' stats files,
+start-up included) and the messages each published per tick. Prints one JSON document; the
+load average (os.getloadavg) before each run says how loaded the machine was.
+
+    .venv/bin/python bench/bench_graph.py [--controller pid|mpc] [--hours 1] [--rounds 2]
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -27,67 +33,71 @@ from rfgun_ros.control.config import load_mpc_config
 from rfgun_ros.control.mpc import MpcController
 from rfgun_ros.control.pid import PidController, PidGains
 from rfgun_ros.loop import run_closed_loop
-from rfgun_ros.scenario import load_scenario
+from rfgun_ros.scenario import load_scenario, resolve_scenario_path
+
+
+def _graph(scn: Path, run: Path, controller: str, executor: str) -> dict:
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 50)
+    env["RFGUN_EXECUTOR"] = executor
+    load = os.getloadavg()[0]
+    t0 = time.monotonic()
+    res = subprocess.run([sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", controller,
+                          "--run-dir", str(run), "--no-plot", "--metrics-json", str(run / "m.json")],
+                         env=env, capture_output=True, text=True)
+    total = time.monotonic() - t0
+    if res.returncode != 0:
+        raise SystemExit(f"rfgun sim failed ({executor}):\n{res.stdout}\n{res.stderr}")
+    log = (run / "plant_sim.log").read_text()
+    loop_wall = float(log.split("ticks, ")[-1].split(" s wall")[0])   # plant's own tick-loop time
+    n = load_scenario(scn).n_ticks
+    cpu, pub = {}, {}
+    for f in sorted(run.glob("*.stats.json")):
+        doc = json.loads(f.read_text())
+        if "cpu_s" in doc:
+            cpu[doc["node"]] = round(1e3 * doc["cpu_s"] / n, 3)
+        pub[doc["node"]] = round(sum(doc.get("published", {}).values()) / n, 2)
+    return {"executor": executor, "load_avg_1min_before": round(load, 2), "loop_wall_s": round(loop_wall, 3),
+            "rtf": round(n / loop_wall, 1), "ms_per_tick": round(1e3 * loop_wall / n, 3),
+            "total_wall_s_incl_startup": round(total, 1), "cpu_ms_per_tick": cpu,
+            "cpu_ms_per_tick_total": round(sum(cpu.values()), 3), "published_per_tick": pub}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--controller", choices=["pid", "mpc"], default="mpc")
-    ap.add_argument("--hours", type=float, default=1.0)
+    ap.add_argument("--hours", type=float, default=1.0, help="plant hours of the default scenario to run")
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds (events, single, inprocess)")
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_graph_"))
-    dur = int(a.hours * 3600)
-    scn = tmp / "bench.yaml"
-    scn.write_text(yaml.safe_dump({
-        "format": "rfgun_ros/scenario/1", "name": "bench", "duration_s": dur, "seed": 1,
-        "sensor_noise_std_K": 0.001,
-        "cold_water_degC": [{"type": "constant", "value": 40.0}, {"type": "step", "time_s": dur / 4, "amplitude": 0.5}]}))
-    env = dict(os.environ)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 50)
-    t0 = time.monotonic()
-    res = subprocess.run([sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", a.controller,
-                          "--run-dir", str(tmp / "run"), "--no-plot", "--metrics-json", str(tmp / "m.json")],
-                         env=env, capture_output=True, text=True)
-    total = time.monotonic() - t0
-    if res.returncode != 0:
-        print(res.stdout, res.stderr)
-        return 1
-    log = (tmp / "run" / "plant_sim.log").read_text()
-    loop_wall = float(log.split("ticks, ")[-1].split(" s wall")[0])   # plant's own tick-loop time
+    doc = yaml.safe_load(resolve_scenario_path("default").read_text(encoding="utf-8"))
+    doc["duration_s"] = int(a.hours * 3600)
+    scn = tmp / "default_cut.yaml"
+    scn.write_text(yaml.safe_dump(doc))
     sc = load_scenario(scn)
-    ctrl = MpcController(load_mpc_config(), sc.model_params()) if a.controller == "mpc" else PidController(PidGains())
-    t1 = time.monotonic()
-    run_closed_loop(sc, ctrl)
-    inproc = time.monotonic() - t1
-    n = sc.n_ticks
-    out = {"controller": a.controller, "plant_s": dur, "ticks": n,
-           "graph_loop_wall_s": loop_wall, "graph_rtf": dur / loop_wall, "graph_ms_per_tick": 1e3 * loop_wall / n,
-           "graph_total_wall_s_incl_startup": total,
-           "inprocess_wall_s": inproc, "inprocess_rtf": dur / inproc, "inprocess_ms_per_tick": 1e3 * inproc / n,
-           "messaging_overhead_ms_per_tick": 1e3 * (loop_wall - inproc) / n,
-           "ratio_graph_over_inprocess": loop_wall / inproc}
-    # where the time goes: CPU of each node process (its stats file, written at exit) per tick;
-    # the 2 cores are shared by all of them
-    cpu = {}
-    for f in sorted((tmp / "run").glob("*.stats.json")):
-        doc = json.loads(f.read_text())
-        if "cpu_s" in doc:
-            cpu[doc["node"]] = round(1e3 * doc["cpu_s"] / n, 3)
-    out["cpu_ms_per_tick"] = cpu
-    out["cpu_ms_per_tick_total"] = round(sum(cpu.values()), 3)
-    out["published_per_tick"] = {doc_node: round(c / n, 2) for doc_node, c in _published(tmp / "run").items()}
+    runs: dict[str, list] = {"events": [], "single": [], "inprocess": []}
+    for r in range(a.rounds):
+        for ex in ("events", "single"):
+            runs[ex].append(_graph(scn, tmp / f"{ex}_{r}", a.controller, ex))
+            print(f"round {r}: {ex} {runs[ex][-1]['rtf']}x (load {runs[ex][-1]['load_avg_1min_before']})",
+                  file=sys.stderr, flush=True)
+        ctrl = MpcController(load_mpc_config(), sc.model_params()) if a.controller == "mpc" \
+            else PidController(PidGains())
+        load = os.getloadavg()[0]
+        t1 = time.monotonic()
+        run_closed_loop(sc, ctrl)
+        wall = time.monotonic() - t1
+        runs["inprocess"].append({"load_avg_1min_before": round(load, 2), "wall_s": round(wall, 3),
+                                  "rtf": round(sc.n_ticks / wall, 1), "ms_per_tick": round(1e3 * wall / sc.n_ticks, 3)})
+    med = {k: statistics.median(x["rtf"] for x in v) for k, v in runs.items()}
+    out = {"controller": a.controller, "scenario": f"default cut to {sc.duration_s:.0f} s", "ticks": sc.n_ticks,
+           "rounds": a.rounds, "rtf_median": med,
+           "ratio_events_over_single": round(med["events"] / med["single"], 2),
+           "ratio_events_over_inprocess": round(med["events"] / med["inprocess"], 3),
+           "load_avg_after": [round(x, 2) for x in os.getloadavg()], "runs": runs}
     print(json.dumps(out, indent=1))
     return 0
-
-
-def _published(run: Path) -> dict[str, float]:
-    """Messages each node published over the run (all topics)."""
-    out = {}
-    for f in sorted(run.glob("*.stats.json")):
-        doc = json.loads(f.read_text())
-        out[doc["node"]] = sum(doc.get("published", {}).values())
-    return out
 
 
 if __name__ == "__main__":

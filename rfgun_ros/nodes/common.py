@@ -222,10 +222,17 @@ class ParamNode(Node):
         os.replace(tmp, path)
 
 
-def make_executor():
-    """SingleThreadedExecutor. (rclpy.experimental.EventsExecutor of this rclpy delivered no
-    callbacks to these nodes in a lockstep smoke test and ignored SIGINT, so it is not used.)"""
-    return SingleThreadedExecutor()
+def make_executor(node=None):
+    """The executor of a node: rclpy's EventsExecutor (C++: no wait set rebuilt in Python per
+    wake-up; about 3x less CPU per message on loopback, docs/control_system.md "Where a tick's time
+    goes"), unless the node takes the message info of its subscriptions (``node.message_info``:
+    this rclpy's EventsExecutor fails with "SystemError: null argument to internal routine" on a
+    two-argument callback) or ``RFGUN_EXECUTOR=single`` asks for the SingleThreadedExecutor
+    (bench/bench_graph.py compares both)."""
+    if os.environ.get("RFGUN_EXECUTOR", "events") == "single" or getattr(node, "message_info", False):
+        return SingleThreadedExecutor()
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor()
 
 
 #: at exit, the longest wall time a node waits for its readers to acknowledge what it published
@@ -249,7 +256,7 @@ def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = 
     node = None
     try:
         node = node_factory()
-        executor = make_executor()
+        executor = make_executor(node)
         executor.add_node(node)
         while not stop and rclpy.ok() and not (until_done and node.done):
             executor.spin_once(timeout_sec=0.1)
@@ -317,9 +324,9 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
                            positive),
     }
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, **node_kwargs):
         self.PARAMS = {**self.SENSOR_PARAMS, **type(self).PARAMS}
-        ParamNode.__init__(self, name)
+        ParamNode.__init__(self, name, **node_kwargs)
         LifecycleNodeMixin.__init__(self, enable_communication_interface=True)
         self.active = False
         self.configured = False
@@ -337,15 +344,28 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
         q = topics.topic_qos
         self.pub_cmd = self.create_publisher(JointState, topics.VALVE_COMMAND, q(topics.VALVE_COMMAND))
         self.asm = MeasurementAssembler(self.REQUIRED)
-        # (two-argument callbacks: rclpy passes the message info, with the DDS time stamps)
-        for s in topics.SENSOR_NAMES:
-            if s in self.REQUIRED:
-                self.create_subscription(Temperature, topics.SENSOR_TOPICS[s],
-                                         lambda m, info, s=s: self._on_temp(s, m, info), q(topics.SENSOR_TOPICS[s]))
-        self.create_subscription(Temperature, topics.SETPOINT, lambda m, info: self._on_temp("setpoint", m, info),
-                                 q(topics.SETPOINT))
-        self.create_subscription(JointState, topics.ACTUATORS, lambda m, info: self._on_act(m, info),
-                                 q(topics.ACTUATORS))
+        # stale_after_s > 0 at start: two-argument callbacks (rclpy passes the message info, with
+        # the DDS time stamps) and the SingleThreadedExecutor; else one-argument callbacks, which
+        # rclpy's EventsExecutor can deliver (make_executor: it cannot pass the message info)
+        self.message_info = self.p("stale_after_s") > 0
+        if self.message_info:
+            for s in topics.SENSOR_NAMES:
+                if s in self.REQUIRED:
+                    self.create_subscription(Temperature, topics.SENSOR_TOPICS[s],
+                                             lambda m, info, s=s: self._on_temp(s, m, info),
+                                             q(topics.SENSOR_TOPICS[s]))
+            self.create_subscription(Temperature, topics.SETPOINT, lambda m, info: self._on_temp("setpoint", m, info),
+                                     q(topics.SETPOINT))
+            self.create_subscription(JointState, topics.ACTUATORS, lambda m, info: self._on_act(m, info),
+                                     q(topics.ACTUATORS))
+        else:
+            for s in topics.SENSOR_NAMES:
+                if s in self.REQUIRED:
+                    self.create_subscription(Temperature, topics.SENSOR_TOPICS[s], lambda m, s=s: self._on_temp(s, m),
+                                             q(topics.SENSOR_TOPICS[s]))
+            self.create_subscription(Temperature, topics.SETPOINT, lambda m: self._on_temp("setpoint", m),
+                                     q(topics.SETPOINT))
+            self.create_subscription(JointState, topics.ACTUATORS, self._on_act, q(topics.ACTUATORS))
         self.stale_messages = 0       # measurements older than stale_after_s on arrival: not used
         self.stale_since: int | None = None   # stamp of the first stale message of the current run
         self.stale_run = 0            # stale messages of the current run
@@ -366,6 +386,13 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
         from rclpy.clock import Clock, ClockType
         # wall clock: with use_sim_time the ROS clock stands still while the plant waits for us
         self.create_timer(0.02, self._check_pending, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _check(self, key: str, value) -> str | None:
+        if key == "stale_after_s" and isinstance(value, (int, float)) and value > 0 \
+                and not getattr(self, "message_info", True):
+            return (f"parameter {self.get_name()}.stale_after_s = {value!r} s: refused, the node was started with "
+                    "stale_after_s = 0 and subscribes without the message info it needs; set it at start")
+        return super()._check(key, value)
 
     def _stale(self, t_ns: int, info) -> bool:
         """True if the message arrived more than ``stale_after_s`` after it was sent (a resent

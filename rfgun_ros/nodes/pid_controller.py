@@ -33,8 +33,8 @@ class PidControllerNode(ControllerNode):
         "stats_file": Param("", "write publish counts here (JSON) at exit"),
     }
 
-    def __init__(self):
-        super().__init__("pid_controller")
+    def __init__(self, **node_kwargs):
+        super().__init__("pid_controller", **node_kwargs)
         if self.p("tuning_file"):
             from rclpy.parameter import Parameter
             g = load_pid_gains(self.p("tuning_file"))   # ConfigError (exit 2) names key, value, unit

@@ -9,7 +9,8 @@ import pytest
 @pytest.fixture(scope="module")
 def pid():
     import rclpy
-    rclpy.init()
+    # on at start: the node subscribes with the message info (SingleThreadedExecutor)
+    rclpy.init(args=["--ros-args", "-p", "stale_after_s:=0.5"])
     from rfgun_ros.nodes.pid_controller import PidControllerNode
     node = PidControllerNode()
     sent = []
@@ -61,3 +62,26 @@ def test_stale_after_s_is_validated(pid):
     from rclpy.parameter import Parameter
     res = pid.set_parameters([Parameter("stale_after_s", value=-1.0)])[0]
     assert not res.successful and "stale_after_s" in res.reason and "expected a number >= 0" in res.reason
+
+
+def test_stale_after_s_needs_the_message_info_from_the_start():
+    """Started with stale_after_s = 0 the node subscribes without the message info (so that
+    rclpy's EventsExecutor can serve it): turning the check on later is refused with the reason."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rfgun_ros.nodes.common import make_executor
+    from rfgun_ros.nodes.pid_controller import PidControllerNode
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = None
+    try:
+        node = PidControllerNode(context=ctx)
+        assert node.message_info is False
+        assert type(make_executor(node)).__name__ != "SingleThreadedExecutor"
+        res = node.set_parameters([Parameter("stale_after_s", value=0.5)])[0]
+        assert not res.successful and "set it at start" in res.reason
+        assert node.p("stale_after_s") == 0.0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
