@@ -4,9 +4,11 @@ the default scenario cut to ``--hours`` of plant time: real-time factor of the p
 with the supervisor in the loop, against baselines in the same run, interleaved round by round
 (the machine is shared: only ratios within one run mean something):
 
-* ``events``: the nodes as shipped (rclpy's EventsExecutor, rfgun_ros.nodes.common.make_executor);
-* ``single``: the same graph with ``RFGUN_EXECUTOR=single`` (rclpy's SingleThreadedExecutor, the
-  executor before; 151x measured with it on 2026-12-19);
+* ``shipped``: the nodes as shipped (rclpy's EventsExecutor, rfgun_ros.nodes.common.make_executor;
+  the supervisor sends each tick's set point ahead, parameter ``setpoint_ahead``);
+* ``before``: the graph as before 2026-12-20: ``RFGUN_EXECUTOR=single`` (rclpy's
+  SingleThreadedExecutor) and ``supervisor.setpoint_ahead=false`` (151x measured so on 2026-12-19);
+* ``events_only``: the EventsExecutor, set point not ahead (what each change gives);
 * ``inprocess``: the same ticks in one process without messaging (rfgun_ros.loop.run_closed_loop).
 
 Where the time goes: the CPU time of every node process per tick (from the nodes' stats files,
@@ -36,7 +38,11 @@ from rfgun_ros.loop import run_closed_loop
 from rfgun_ros.scenario import load_scenario, resolve_scenario_path
 
 
-def _graph(scn: Path, run: Path, controller: str, executor: str) -> dict:
+VARIANTS = {"shipped": ("events", True), "before": ("single", False), "events_only": ("events", False)}
+
+
+def _graph(scn: Path, run: Path, controller: str, variant: str) -> dict:
+    executor, ahead = VARIANTS[variant]
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 50)
@@ -44,11 +50,12 @@ def _graph(scn: Path, run: Path, controller: str, executor: str) -> dict:
     load = os.getloadavg()[0]
     t0 = time.monotonic()
     res = subprocess.run([sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", controller,
-                          "--run-dir", str(run), "--no-plot", "--metrics-json", str(run / "m.json")],
+                          "--run-dir", str(run), "--no-plot", "--metrics-json", str(run / "m.json"),
+                          "--param", f"supervisor.setpoint_ahead={str(ahead).lower()}"],
                          env=env, capture_output=True, text=True)
     total = time.monotonic() - t0
     if res.returncode != 0:
-        raise SystemExit(f"rfgun sim failed ({executor}):\n{res.stdout}\n{res.stderr}")
+        raise SystemExit(f"rfgun sim failed ({variant}):\n{res.stdout}\n{res.stderr}")
     log = (run / "plant_sim.log").read_text()
     loop_wall = float(log.split("ticks, ")[-1].split(" s wall")[0])   # plant's own tick-loop time
     n = load_scenario(scn).n_ticks
@@ -58,7 +65,10 @@ def _graph(scn: Path, run: Path, controller: str, executor: str) -> dict:
         if "cpu_s" in doc:
             cpu[doc["node"]] = round(1e3 * doc["cpu_s"] / n, 3)
         pub[doc["node"]] = round(sum(doc.get("published", {}).values()) / n, 2)
-    return {"executor": executor, "load_avg_1min_before": round(load, 2), "loop_wall_s": round(loop_wall, 3),
+    m = json.loads((run / "m.json").read_text())
+    return {"variant": variant, "executor": executor, "setpoint_ahead": ahead,
+            "rms_mK": m.get("rms_mK"), "peak_mK": m.get("peak_mK"),
+            "load_avg_1min_before": round(load, 2), "loop_wall_s": round(loop_wall, 3),
             "rtf": round(n / loop_wall, 1), "ms_per_tick": round(1e3 * loop_wall / n, 3),
             "total_wall_s_incl_startup": round(total, 1), "cpu_ms_per_tick": cpu,
             "cpu_ms_per_tick_total": round(sum(cpu.values()), 3), "published_per_tick": pub}
@@ -68,7 +78,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--controller", choices=["pid", "mpc"], default="mpc")
     ap.add_argument("--hours", type=float, default=1.0, help="plant hours of the default scenario to run")
-    ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds (events, single, inprocess)")
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of every variant")
+    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_graph_"))
     doc = yaml.safe_load(resolve_scenario_path("default").read_text(encoding="utf-8"))
@@ -76,9 +87,9 @@ def main() -> int:
     scn = tmp / "default_cut.yaml"
     scn.write_text(yaml.safe_dump(doc))
     sc = load_scenario(scn)
-    runs: dict[str, list] = {"events": [], "single": [], "inprocess": []}
+    runs: dict[str, list] = {**{v: [] for v in a.variants}, "inprocess": []}
     for r in range(a.rounds):
-        for ex in ("events", "single"):
+        for ex in a.variants:
             runs[ex].append(_graph(scn, tmp / f"{ex}_{r}", a.controller, ex))
             print(f"round {r}: {ex} {runs[ex][-1]['rtf']}x (load {runs[ex][-1]['load_avg_1min_before']})",
                   file=sys.stderr, flush=True)
@@ -93,8 +104,9 @@ def main() -> int:
     med = {k: statistics.median(x["rtf"] for x in v) for k, v in runs.items()}
     out = {"controller": a.controller, "scenario": f"default cut to {sc.duration_s:.0f} s", "ticks": sc.n_ticks,
            "rounds": a.rounds, "rtf_median": med,
-           "ratio_events_over_single": round(med["events"] / med["single"], 2),
-           "ratio_events_over_inprocess": round(med["events"] / med["inprocess"], 3),
+           **{f"ratio_{v}_over_before": round(med[v] / med["before"], 2) for v in a.variants
+              if "before" in med and v != "before"},
+           **{f"ratio_{v}_over_inprocess": round(med[v] / med["inprocess"], 3) for v in a.variants},
            "load_avg_after": [round(x, 2) for x in os.getloadavg()], "runs": runs}
     print(json.dumps(out, indent=1))
     return 0

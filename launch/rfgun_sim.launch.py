@@ -71,7 +71,7 @@ def _graph(context):
     supervisor = Node(package=PACKAGE, executable='supervisor', name='supervisor', output='screen',
                       parameters=[{'scenario': arg['scenario'], 'use_sim_time': False,
                                    'stats_file': stats['supervisor'], 'mode': 'AUTO' if ctrl == 'mpc' else 'BACKUP',
-                                   'manage_controllers': True}])
+                                   'manage_controllers': True, 'setpoint_ahead': arg['mode'] == 'lockstep'}])
     # both controllers run as managed nodes, inactive until the supervisor activates one
     pid = Node(package=PACKAGE, executable='pid_controller', name='pid_controller', output='screen',
                parameters=[{'use_sim_time': True, 'initial_state': 'inactive', 'timing': 'lockstep',

@@ -151,7 +151,9 @@ def run_sim(args) -> int:
         # (no use_sim_time: it works on the stamps of /clock and saves the time source's copy)
         "supervisor": {"scenario": scenario_path, "use_sim_time": False, "stats_file": stats["supervisor"],
                        "mode": "AUTO" if args.controller == "mpc" else "BACKUP",
-                       "manage_controllers": args.controller != "none"},
+                       "manage_controllers": args.controller != "none",
+                       # lockstep: the next tick's set point goes out ahead (off the critical path)
+                       "setpoint_ahead": args.mode == "lockstep"},
     }
     # both controllers run as managed nodes, configured and inactive until the supervisor
     # activates one (#12)

@@ -186,6 +186,7 @@ class PlantSim(ParamNode):
         # it is the detuning reference T_g,SP of eq. (18), so lockstep waits for it
         self.create_subscription(Temperature, topics.SETPOINT, self._on_sp, q(topics.SETPOINT))
         self.heard_sp = math.nan
+        self.early_sp: dict[int, Temperature] = {}   # set points of ticks not yet published (sent ahead)
         self.pub_truth = self.create_publisher(Temperature, topics.TRUTH_T_G, q(topics.TRUTH_T_G))
         self.pub_act = self.create_publisher(JointState, topics.ACTUATORS, q(topics.ACTUATORS))
         self.create_subscription(JointState, topics.VALVE_COMMAND, self._on_valve, q(topics.VALVE_COMMAND))
@@ -481,6 +482,10 @@ class PlantSim(ParamNode):
             self.tick_times_ns.append(self.get_clock().now().nanoseconds)
         self._publish_measurements(m)
         self._diagnostics()
+        early = self.early_sp.pop(self.ans.t_ns, None) if self.early_sp else None
+        if early is not None:
+            self._on_sp(early)      # the set point of this tick came ahead of it (it advances if complete)
+            return
         self._try_advance()
 
     def _missing(self) -> list[str]:
@@ -522,7 +527,13 @@ class PlantSim(ParamNode):
         self._try_advance()
 
     def _on_sp(self, msg: Temperature) -> None:
-        outcome = self.ans.offer(SETPOINT, topics.stamp_to_ns(msg.header.stamp), msg.temperature)
+        t_ns = topics.stamp_to_ns(msg.header.stamp)
+        if (t_ns >= self._t_ns()) if self.ans.t_ns is None else (t_ns > self.ans.t_ns):
+            # sent ahead (supervisor setpoint_ahead): kept for its tick (the first one counts)
+            if len(self.early_sp) < 4:
+                self.early_sp.setdefault(t_ns, msg)
+            return
+        outcome = self.ans.offer(SETPOINT, t_ns, msg.temperature)
         if outcome == "ignored":
             return
         if outcome == "rejected":

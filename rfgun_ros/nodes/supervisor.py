@@ -112,6 +112,11 @@ class Supervisor(ParamNode):
                                       positive),
         "lifecycle_timeout_s": Param(5.0, "wall s for a controller's lifecycle service to answer", positive),
         "diagnostics_period_s": Param(10.0, "plant s between status messages (and on every change)", positive),
+        "setpoint_ahead": Param(False, "lockstep: publish the set point of tick t_k+1 as soon as t_k is answered "
+                                "here (ramp and scenario profile are deterministic), which takes this node off "
+                                "the tick's critical path; needs the scenario (its end); an operator request then "
+                                "takes effect one tick later (rfgun sim lockstep: true; msg_conventions.md)",
+                                read_only=True),
         "stats_file": Param("", "write publish counts and the audit (JSON) here at exit"),
     }
 
@@ -144,6 +149,11 @@ class Supervisor(ParamNode):
         self.t_ns = -1                    # the tick being answered (last /clock)
         self.period_ns = 0
         self.sp_sent = False              # the set point of t_ns is published
+        self.tick_sp = self.ramp.value    # the set point of t_ns (degC)
+        self.ahead: tuple | None = None   # (t_ns, degC, commander) of the set point sent ahead
+        self.ahead_on = self.p("setpoint_ahead")
+        self.end_ns = (topics.seconds_to_ns(self.scenario.n_ticks * self.scenario.control_period_s)
+                       if self.scenario is not None else 0)   # no scenario: end unknown, nothing ahead
         self.active: str | None = None    # the commander whose switch completed (None: not yet)
         self.switch: dict | None = None   # a switch in progress: {"steps": [...], "deadline": wall s}
         self.live_probe: tuple | None = None   # (controller, wall s sent, future) of get_state
@@ -281,18 +291,15 @@ class Supervisor(ParamNode):
         dt_s = (t_ns - self.t_ns) * 1e-9 if self.t_ns >= 0 else 0.0
         self.t_ns = t_ns
         self.sp_sent = False
-        if self.scenario is not None:
-            sp = self.scenario.inputs_at(t_ns * 1e-9).setpoint_degC
-            if sp != self.scripted_sp:     # the scenario's profile: an operator request like any other
-                self.scripted_sp = sp
-                if self.request("scenario", [("setpoint_degC", float(sp))]) is None:
-                    self._set_own("setpoint_degC", float(sp))
+        ahead, self.ahead = self.ahead, None
+        if ahead is not None and ahead[0] == t_ns:
+            self._adopt_ahead(ahead)     # this tick's set point went out with the last tick's
+            return
+        self._script(t_ns)
         self.ramp.step(dt_s)
+        self.tick_sp = self.ramp.value
         if self.managed:
-            if self.mm.mode == AUTO and self.active == MPC and self.residual_on:
-                self.mm.residual_run += 1
-            else:
-                self.mm.residual_run = 0
+            self._count_residual()
             why = self.mm.check_fallback()
             if why:
                 self._fallback(why)
@@ -300,14 +307,81 @@ class Supervisor(ParamNode):
         else:
             self._send_setpoint()
 
+    def _script(self, t_ns: int) -> None:
+        """The scenario's set point profile at ``t_ns``: an operator request like any other."""
+        if self.scenario is not None:
+            sp = self.scenario.inputs_at(t_ns * 1e-9).setpoint_degC
+            if sp != self.scripted_sp:
+                self.scripted_sp = sp
+                if self.request("scenario", [("setpoint_degC", float(sp))]) is None:
+                    self._set_own("setpoint_degC", float(sp))
+
+    def _count_residual(self) -> None:
+        if self.mm.mode == AUTO and self.active == MPC and self.residual_on:
+            self.mm.residual_run += 1
+        else:
+            self.mm.residual_run = 0
+
     def _send_setpoint(self) -> None:
         # frame_id: the commander of this tick (the only node that answers it); "setpoint" when the
         # controllers are not managed
         who = (self.active or "setpoint") if self.managed else "setpoint"
-        self.publish(self.pub_sp, topics.temperature(self.t_ns, self.ramp.value, 0.0, who))
+        self.publish(self.pub_sp, topics.temperature(self.t_ns, self.tick_sp, 0.0, who))
         self.sp_sent = True
         self._answer_manual()
         self._status()
+        self._send_ahead()
+
+    # ---- the set point of the next tick, sent ahead (off the lockstep critical path) -----------
+    def _send_ahead(self) -> None:
+        """``setpoint_ahead``: once tick t_k is answered on our side, publish the set point of
+        t_k+1 (ramp and scenario profile are deterministic), so that the tick's critical path is
+        plant -> controller -> plant. Only while nothing is about to change the commander: a
+        controller commands (not MANUAL/HOLD, where this node answers every tick), no switch in
+        progress, no MPC failure or residual alarm under way (a fallback then switches at the tick,
+        as without ahead); an operator's mode or set point request takes effect one tick later. A
+        set point already sent ahead naming another commander (the active one was lost and
+        replaced) is re-sent naming the new one, with the same value."""
+        if not self.ahead_on or self.period_ns <= 0:
+            return
+        t_next = self.t_ns + self.period_ns
+        if t_next >= self.end_ns:
+            return                  # (no tick after the scenario's last: exact message counts)
+        who = (self.active or "setpoint") if self.managed else "setpoint"
+        if self.ahead is not None:
+            if self.ahead[0] == t_next and self.ahead[2] != who:
+                self.ahead = (t_next, self.ahead[1], who)
+                self.publish(self.pub_sp, topics.temperature(t_next, self.ahead[1], 0.0, who))
+            return
+        if self.managed and not (self.switch is None and self.active in CONTROLLERS
+                                 and self.mm.commander == self.active and not self.mm.lost[self.active]
+                                 and self.mm.fail_run == 0 and not self.residual_on):
+            return
+        t_now, self.t_ns = self.t_ns, t_next     # (the scenario's request is audited at its tick)
+        try:
+            self._script(t_next)
+        finally:
+            self.t_ns = t_now
+        self.ramp.step(self.period_ns * 1e-9)
+        self.ahead = (t_next, self.ramp.value, who)
+        self.publish(self.pub_sp, topics.temperature(t_next, self.ramp.value, 0.0, who))
+
+    def _adopt_ahead(self, ahead: tuple) -> None:
+        """/clock of a tick whose set point was sent ahead: it is out (the tick belongs to the
+        commander it names, even if a mode request came since: the switch waits for the next
+        tick); a lost commander is replaced and the set point re-sent, as at any tick."""
+        self.tick_sp = ahead[1]
+        self.sp_sent = True
+        if self.managed:
+            self._count_residual()
+            why = self.mm.check_fallback()
+            if why:
+                self._fallback(why)
+                self._sync(then=self._send_setpoint)
+                return
+        self._answer_manual()
+        self._status()
+        self._send_ahead()
 
     def _fallback(self, why: str) -> None:
         self.fallbacks += 1
@@ -570,7 +644,7 @@ class Supervisor(ParamNode):
         self.publish_diagnostics(self.t_ns, level, text, {
             "mode": self.mm.mode, "active_controller": self.active or "",
             "manual_valve_target": f"{self.manual.target:.6f}" if manual else "",
-            "setpoint_degC": f"{self.ramp.value:.6f}", "setpoint_target_degC": f"{self.ramp.target:.6f}",
+            "setpoint_degC": f"{self.tick_sp:.6f}", "setpoint_target_degC": f"{self.ramp.target:.6f}",
             "fallback_reason": self.mm.fallback_reason,
             "lost": ",".join(c for c in CONTROLLERS if self.mm.lost[c])})
 
