@@ -225,11 +225,14 @@ class ParamNode(Node):
 def make_executor(node=None):
     """The executor of a node: rclpy's EventsExecutor (C++: no wait set rebuilt in Python per
     wake-up; about 3x less CPU per message on loopback, docs/control_system.md "Where a tick's time
-    goes"), unless the node takes the message info of its subscriptions (``node.message_info``:
-    this rclpy's EventsExecutor fails with "SystemError: null argument to internal routine" on a
-    two-argument callback) or ``RFGUN_EXECUTOR=single`` asks for the SingleThreadedExecutor
-    (bench/bench_graph.py compares both)."""
-    if os.environ.get("RFGUN_EXECUTOR", "events") == "single" or getattr(node, "message_info", False):
+    goes"), unless the node needs what this rclpy's EventsExecutor does not support -- the message
+    info of its subscriptions (``node.message_info``: "SystemError: null argument to internal
+    routine" on a two-argument callback), guard conditions ("RuntimeError: Guard conditions not
+    supported"; the EPICS gateway wakes its executor with one) or exact timers on sim time
+    (``node.sim_time_timers``: it skips periods when /clock steps) -- or ``RFGUN_EXECUTOR=single``
+    asks for the SingleThreadedExecutor (bench/bench_graph.py compares both)."""
+    if os.environ.get("RFGUN_EXECUTOR", "events") == "single" or getattr(node, "message_info", False) \
+            or getattr(node, "sim_time_timers", False) or (node is not None and any(True for _ in node.guards)):
         return SingleThreadedExecutor()
     from rclpy.experimental import EventsExecutor
     return EventsExecutor()
@@ -348,6 +351,10 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
         # the DDS time stamps) and the SingleThreadedExecutor; else one-argument callbacks, which
         # rclpy's EventsExecutor can deliver (make_executor: it cannot pass the message info)
         self.message_info = self.p("stale_after_s") > 0
+        # sampled timing: a timer on the node clock (sim time); this rclpy's EventsExecutor skips
+        # some of its periods when /clock steps (measured: 49 of 60 fired), so such a node keeps
+        # the SingleThreadedExecutor (make_executor)
+        self.sim_time_timers = self.sampled
         if self.message_info:
             for s in topics.SENSOR_NAMES:
                 if s in self.REQUIRED:

@@ -66,7 +66,8 @@ def test_stale_after_s_is_validated(pid):
 
 def test_stale_after_s_needs_the_message_info_from_the_start():
     """Started with stale_after_s = 0 the node subscribes without the message info (so that
-    rclpy's EventsExecutor can serve it): turning the check on later is refused with the reason."""
+    rclpy's EventsExecutor can serve it): turning the check on later is refused with the reason.
+    A node in sampled timing keeps the SingleThreadedExecutor."""
     import rclpy
     from rclpy.parameter import Parameter
     from rfgun_ros.nodes.common import make_executor
@@ -81,6 +82,10 @@ def test_stale_after_s_needs_the_message_info_from_the_start():
         res = node.set_parameters([Parameter("stale_after_s", value=0.5)])[0]
         assert not res.successful and "set it at start" in res.reason
         assert node.p("stale_after_s") == 0.0
+        node.destroy_node()
+        # sampled timing (a timer on sim time, which the EventsExecutor does not keep exactly)
+        node = PidControllerNode(context=ctx, parameter_overrides=[Parameter("timing", value="sampled")])
+        assert type(make_executor(node)).__name__ == "SingleThreadedExecutor"
     finally:
         if node is not None:
             node.destroy_node()
