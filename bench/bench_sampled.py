@@ -20,26 +20,35 @@ from pathlib import Path
 
 from rfgun_ros import topics
 from rfgun_ros.launcher import Launcher, ros_environment, write_params
+from rfgun_ros.nodes.plant_sim import parse_sensor_every
 from rfgun_ros.scenario import load_scenario
 
 NODES = ("mcap_recorder", "llrf_emulator", "pid_controller", "mpc_controller", "supervisor", "plant_sim")
 
 
-def run(tmp: Path, scenario: str, controller: str, sampled: bool, rate: float, jitter_s: float, every: str) -> dict:
+def max_ages(every: str, max_age_s: float = 2.5) -> str:
+    """A sensor at every n-th tick is held for 2.5 of its own periods (max_age_per_signal)."""
+    return ";".join(f"{s}:{max_age_s * n:g}" for s, n in parse_sensor_every(every).items() if n > 1)
+
+
+def run(tmp: Path, scenario: str, controller: str, sampled: bool, rate: float, jitter_s: float, every: str,
+        phase_s: float, substeps: int, step_s: float, resample_s: float = 0.0) -> dict:
     tmp.mkdir(parents=True, exist_ok=True)
     bag = tmp / "run.mcap"
     timing = "sampled" if sampled else "lockstep"
     ctrl = {"use_sim_time": True, "initial_state": "inactive", "timing": timing}
     plant = {"scenario": scenario, "autostart": True, "linger_s": 3.0, "stats_file": str(tmp / "plant.json"),
-             "controller_node": ",".join(topics.COMMANDERS)}
+             "controller_node": ",".join(topics.COMMANDERS), "integration_step_s": step_s}
+    sup = {"scenario": scenario, "mode": "AUTO" if controller == "mpc" else "BACKUP"}
     if sampled:
         plant.update({"mode": "realtime", "rate_factor": rate, "command_timing": "latest",
-                      "sensor_jitter_s": jitter_s, "sensor_every_ticks": every})
+                      "sensor_jitter_s": jitter_s, "sensor_every_ticks": every, "clock_substeps": substeps})
+        ctrl.update({"sample_phase_s": phase_s, "resample_phase_s": resample_s, "max_age_per_signal": max_ages(every)})
+        sup["tick_grid_s"] = load_scenario(scenario).control_period_s
     params = {"mcap_recorder": {"output": str(bag), "use_sim_time": True},
               "llrf_emulator": {"scenario": scenario, "use_sim_time": True},
               "pid_controller": dict(ctrl), "mpc_controller": {**ctrl, "scenario": scenario},
-              "supervisor": {"scenario": scenario, "mode": "AUTO" if controller == "mpc" else "BACKUP"},
-              "plant_sim": plant}
+              "supervisor": sup, "plant_sim": plant}
     pf = tmp / "params.yaml"
     write_params(pf, params)
     env = ros_environment(tmp)
@@ -69,8 +78,9 @@ def run(tmp: Path, scenario: str, controller: str, sampled: bool, rate: float, j
     missing_sp = sum(1 for k in by[topics.TRUTH_T_G] if k not in by[topics.SETPOINT])
     st = json.loads((tmp / "plant.json").read_text())
     return {"timing": timing, "wall_s": time.monotonic() - t0, "peak_mK": float(np.max(np.abs(e))),
+            "peak_at_s": float(sorted(by[topics.TRUTH_T_G])[int(np.argmax(np.abs(e)))] * 1e-9),
             "rms_mK": float(np.sqrt(np.mean(e ** 2))), "ticks": len(e), "setpoints_not_recorded": missing_sp,
-            "missed": st["missed"]}
+            "missed": st["missed"], **({"command_timing": st["command_timing"]} if "command_timing" in st else {})}
 
 
 def main() -> int:
@@ -79,16 +89,26 @@ def main() -> int:
     ap.add_argument("--scenario", default="default")
     ap.add_argument("--rate", type=float, default=20.0)
     ap.add_argument("--jitter-s", type=float, default=0.3)
-    ap.add_argument("--every", default="t_1:2;t_cw:5")
+    ap.add_argument("--every", default="t_1:2;t_cw:5", help="sensors at another rate: sensor:n (every n-th tick)")
+    ap.add_argument("--phase-s", type=float, default=0.1,
+                    help="the sampled controllers' sample_phase_s (plant s after t_k: the LLRF's answer is in)")
+    ap.add_argument("--resample-phase-s", type=float, default=0.3,
+                    help="their resample_phase_s (the jitter bound: every reading of t_k is in; 0 = off)")
+    ap.add_argument("--substeps", type=int, default=10, help="plant_sim clock_substeps (the phase on its grid)")
+    ap.add_argument("--step-s", type=float, default=0.1,
+                    help="plant integration step (both runs; divides the phase: the command applies from its stamp)")
     ap.add_argument("--skip-lockstep", action="store_true", help="only the sampled run")
     a = ap.parse_args()
     sc = load_scenario(a.scenario)
     tmp = Path(tempfile.mkdtemp(prefix="bench_sampled_"))
     ref = ({"peak_mK": float("nan"), "rms_mK": float("nan")} if a.skip_lockstep else
-           run(tmp / "lockstep", str(sc.source), a.controller, False, a.rate, a.jitter_s, a.every))
-    smp = run(tmp / "sampled", str(sc.source), a.controller, True, a.rate, a.jitter_s, a.every)
+           run(tmp / "lockstep", str(sc.source), a.controller, False, a.rate, a.jitter_s, a.every, a.phase_s,
+               a.substeps, a.step_s))
+    smp = run(tmp / "sampled", str(sc.source), a.controller, True, a.rate, a.jitter_s, a.every, a.phase_s,
+              a.substeps, a.step_s, a.resample_phase_s)
     out = {"scenario": sc.name, "plant_s": sc.duration_s, "controller": a.controller, "rate": a.rate,
-           "jitter_s": a.jitter_s, "every": a.every, "lockstep": ref, "sampled": smp,
+           "jitter_s": a.jitter_s, "every": a.every, "phase_s": a.phase_s, "resample_phase_s": a.resample_phase_s, "clock_substeps": a.substeps,
+           "integration_step_s": a.step_s, "lockstep": ref, "sampled": smp,
            "peak_ratio_sampled_over_lockstep": smp["peak_mK"] / ref["peak_mK"],
            "rms_ratio_sampled_over_lockstep": smp["rms_mK"] / ref["rms_mK"]}
     print(json.dumps(out, indent=1))

@@ -199,16 +199,24 @@ class PlantRunner:
         return Measurement(self.t_s, n[0], n[1], n[2], n[3], n[4], n[5], ex.setpoint_degC, self.valve_applied,
                            self.heater_applied, self.pump_applied, self.p_for_W, y[0])
 
-    def advance(self, valve_cmd: float, p_for_W: float | None, heater: float | None = None) -> None:
+    def advance(self, valve_cmd: float, p_for_W: float | None, heater: float | None = None, *,
+                valve_from_s: float = 0.0, earlier: tuple[tuple[float, float], ...] = ()) -> None:
         """Integrate [t_k, t_k+1) with the valve command and the tick's average forward power (W).
 
         ``p_for_W = None``: no LLRF answer for this tick (the LLRF process lost): the plant sees RF
         off (:data:`LLRF_LOST_FORWARD_POWER_W`), not a held forward power; counted in
         ``llrf_lost_ticks``. ``heater``: a heater command (fraction 0..1) or None = the scenario's
         heater profile; a command is clamped to [0, 1], slew-limited by ``max_heater_step`` and a
-        non-finite one rejected (the applied value is held).
+        non-finite one rejected (the applied value is held). ``valve_from_s`` > 0 (sampled timing,
+        the plant's zero-order hold from the command's stamp): the valve applied so far is held
+        over [t_k, t_k + valve_from_s) and the command applies after it (a multiple of the
+        integration step, < the period); the readback of t_k+1 is the command. ``earlier``:
+        ``((from_s, valve), ...)`` commands of the same period before it (increasing from_s <
+        valve_from_s; a controller that revised its command), each from its own offset. Every
+        valve of the period is slew-limited against the valve at t_k.
         """
         ex = self.scenario.inputs_at(self.t_s)
+        v_before = self.valve_applied
         v = min(max(float(valve_cmd), 0.0), 1.0) if math.isfinite(valve_cmd) else self.valve_applied
         step = self.max_valve_step
         if step > 0 and abs(v - self.valve_applied) > step:
@@ -226,7 +234,22 @@ class PlantRunner:
         # amplitude loop: the LLRF chose this tick's power for the detuning at T_g(t_k) and holds
         # |V_cav| pulse by pulse; the fit (40) gives a power that is held over the tick
         hold_v = self.scenario.llrf_model == "amplitude_loop" and self.p_for_W > 0
-        self.sim.step(u, self.period_s, detune_degC=self.sim.x[0] if hold_v else None)
+        detune = self.sim.x[0] if hold_v else None
+        if valve_from_s > 0:
+            if not valve_from_s < self.period_s:
+                raise ConfigError(f"valve_from_s = {valve_from_s!r} s: expected 0 <= it < the period {self.period_s} s")
+            t, held = 0.0, v_before
+            for t_e, v_e in tuple(earlier) + ((valve_from_s, None),):
+                if t_e > t:
+                    self.sim.step((u[0], u[1], u[2], held, u[4], u[5]), t_e - t, detune_degC=detune)
+                    t = t_e
+                if v_e is not None and math.isfinite(v_e):
+                    held = min(max(float(v_e), 0.0), 1.0)
+                    if step > 0 and abs(held - v_before) > step:
+                        held = v_before + math.copysign(step, held - v_before)
+            self.sim.step(u, self.period_s - valve_from_s, detune_degC=detune)
+        else:
+            self.sim.step(u, self.period_s, detune_degC=detune)
         self.k += 1
 
     def _heater(self, cmd: float | None, scenario_value: float) -> float:

@@ -125,3 +125,52 @@ def discretize(lin: LinearModel, ts: float, *, delays: bool = False) -> Discrete
         C[Y_T2, 6 + min(n_21, n_d) - 1] = 1.0
     return DiscreteModel(A=A, B=B, B_w=B_w, C=C, D_w=lin.D_w.copy(), Ts=float(ts), n_delay=n_d,
                          n_delay_21=n_21, lin=lin)
+
+
+def with_input_delay(model: DiscreteModel, delay_s: float) -> DiscreteModel:
+    """``model`` with the valve acting ``delay_s`` (0 < delay_s <= Ts) after the sample instant.
+
+    Sampled timing (msg_conventions.md, "Timing modes"): the controller measures at t_k, commands
+    at t_k + delay_s, and the plant applies the command from its stamp on (zero-order hold), so
+    over [t_k, t_k+1) the valve is u[k-1] until t_k + delay_s and u[k] after it. With
+    ``Gamma(tau) = int_0^tau exp(A s) ds B`` (Astrom & Wittenmark, *Computer-Controlled Systems*,
+    Sec. 2.3, fractional delay):
+
+        x[k+1] = A x[k] + B1 u[k-1] + B0 u[k],   B0 = Gamma(Ts - delay),  B1 = B - B0
+
+    and ``u[k-1]`` becomes one more state (the last state; the command applied so far, deviation
+    like u): ``[x; u_-][k+1] = [[A, B1], [0, 0]] [x; u_-][k] + [B0; 1] u[k]``. ``delay_s = Ts``
+    gives B0 = 0: one whole period of input delay. Exact for piecewise-constant inputs like
+    :func:`discretize`; B0 is computed from the continuous model of ``model.lin`` with the same
+    delay treatment (the heater-inlet registers do not depend on u).
+    """
+    ts = model.Ts
+    if not (np.isfinite(delay_s) and 0.0 < delay_s <= ts * (1 + 1e-12)):
+        raise ConfigError(f"input delay {delay_s!r} s: expected 0 < delay <= the sample time {ts} s")
+    lin = model.lin
+    a_c = lin.A if model.n_delay else lin.a_delay_free()
+    rest = ts - min(delay_s, ts)
+    b0 = np.zeros(model.n)
+    if rest > 0:
+        b0[:6] = zoh(a_c, lin.B.reshape(-1, 1), rest)[1][:, 0]
+    b1 = model.B - b0
+    n = model.n + 1
+    A = np.zeros((n, n))
+    A[:-1, :-1] = model.A
+    A[:-1, -1] = b1
+    B = np.concatenate([b0, [1.0]])
+    B_w = np.vstack([model.B_w, np.zeros((1, 3))])
+    C = np.hstack([model.C, np.zeros((5, 1))])
+    return DelayedDiscreteModel(A=A, B=B, B_w=B_w, C=C, D_w=model.D_w.copy(), Ts=ts, n_delay=model.n_delay,
+                                n_delay_21=model.n_delay_21, lin=lin, input_delay_s=float(delay_s))
+
+
+@dataclass(frozen=True)
+class DelayedDiscreteModel(DiscreteModel):
+    """A :class:`DiscreteModel` with the input-delay state ``u[k-1]`` appended (:func:`with_input_delay`)."""
+
+    input_delay_s: float = 0.0
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return super().state_names + ("alpha_v[k-1]",)

@@ -42,7 +42,7 @@ import scipy.sparse as sp
 
 from rfgun_ros.control.config import MpcConfig
 from rfgun_ros.errors import ConfigError
-from rfgun_ros.control.discretize import DiscreteModel, discretize
+from rfgun_ros.control.discretize import DiscreteModel, discretize, with_input_delay
 from rfgun_ros.control.linearize import I_LLRF, I_TG, I_VF, linearize
 from rfgun_ros.control.observer import DISTURBANCE_UNITS, AugmentedModel, KalmanFilter, augment
 from rfgun_ros.control.residual import InnovationMonitor
@@ -53,6 +53,7 @@ log = logging.getLogger(__name__)
 
 MK = 1e3        # K -> mK
 PERMILLE = 1e3  # valve fraction -> 0.001 of stroke
+OUTPUTS = ("t_g", "t_1", "t_2", "t_3", "t_4")   # the measured outputs, in the order of y
 OK_STATUSES = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 
 
@@ -185,14 +186,30 @@ class MpcController:
     """
 
     def __init__(self, config: MpcConfig, params: PlantParams, *, op: OperatingPoint | None = None,
-                 time_limit_s: float = 0.0):
+                 time_limit_s: float = 0.0, input_delay_s: float | None = None):
         """``time_limit_s`` > 0: OSQP's run-time limit per solve (s); a solve that reaches it counts
-        as failed (the shifted previous plan is used, then a hold)."""
+        as failed (the shifted previous plan is used, then a hold).
+
+        ``input_delay_s``: None = lockstep (the measurement of t_k answered by the command applied
+        over [t_k, t_k+1)); a number = sampled timing: the command computed from the measurement
+        of t_k is applied from t_k + input_delay_s on (the sample phase of the controller's timer;
+        the plant's zero-order hold from the command's stamp), modelled exactly by
+        :func:`rfgun_ros.control.discretize.with_input_delay` when > 0 (one more state: the
+        command applied so far); readings that arrive after the sample are taken by
+        :meth:`refilter`. :attr:`fresh` names the outputs measured at the measurement's own time."""
         self.config = config
         self.params = params
         lin = linearize(params, op, llrf=config.model_llrf)
         self.op = lin.op
         self.model: DiscreteModel = discretize(lin, config.sample_time_s, delays=config.model_delays)
+        self.sampled = input_delay_s is not None
+        self.input_delay_s = float(input_delay_s or 0.0)
+        if self.input_delay_s > 0:
+            self.model = with_input_delay(self.model, self.input_delay_s)
+        #: sampled timing: the outputs ("t_g", "t_1", ...) whose reading carries the measurement's
+        #: own stamp; any other is a held reading the Kalman filter must not take for a new one
+        #: (missing in the update). None = all (lockstep).
+        self.fresh: frozenset[str] | None = None
         dist = config.disturbances
         self.aug: AugmentedModel = augment(self.model, dist)
         n = self.model.n
@@ -241,6 +258,7 @@ class MpcController:
         self._plan: np.ndarray | None = None   # moves (permille) of the last solved plan
         self._plan_i = 0                       # index of the move applied last
         self._track_w: np.ndarray | None = None   # tracking: w of the last tracked tick (not predicted yet)
+        self._ck: tuple | None = None          # sampled: (t_s, prior, w, u_prev, command) of the last update
         self.last_info = MpcInfo(valve=self._u)
 
     def track(self, m) -> None:
@@ -288,6 +306,7 @@ class MpcController:
         # (under the PID's noise-driven valve moves the mean NIS is 10-300, see track)
         self.monitor.reset()
         self._t_next = -math.inf
+        self._ck = None
         self.last_info = MpcInfo(valve=self._u)
 
     def start_from_state(self, valve: float, x_dev) -> None:
@@ -325,6 +344,8 @@ class MpcController:
         u_prev = m.valve_applied if math.isfinite(m.valve_applied) else self._u
         u_prev = min(max(u_prev, cfg.valve_min), cfg.valve_max)
         y = np.array([m.t_g, m.t_1, m.t_2, m.t_3, m.t_4]) - self.y_op
+        if self.fresh is not None:
+            y = np.where([n in self.fresh for n in OUTPUTS], y, np.nan)
         if self._track_w is not None:       # resumed after tracking: the interval that just ended
             self.kf.predict(u_prev - self.u_op, self._track_w)
             self._track_w = None
@@ -346,8 +367,14 @@ class MpcController:
             self._converge(y0, u_prev - self.u_op, w0)
             self._avg = []
             self._first = False
+        if self.sampled:
+            # kept for :meth:`refilter` (the readings of this period that come after the sample)
+            self._ck = (m.t_s, self.kf.x_prior.copy(), w.copy(), u_prev)
         x = self.kf.correct(y, w)
-        self.monitor.update(self.kf.innovation)
+        if self.input_delay_s:
+            x[self.model.n - 1] = u_prev - self.u_op   # the input-delay state: the valve applied so far (known)
+        if not self.sampled:
+            self.monitor.update(self.kf.innovation)     # (sampled: in refilter, with every reading)
         ref_mK = (m.setpoint - self.t_sp_op) * MK if math.isfinite(m.setpoint) else 0.0
         info = MpcInfo(t_s=m.t_s, failures=self._failures)
         u_dev = u_prev - self.u_op
@@ -375,6 +402,8 @@ class MpcController:
             log.warning("MPC solve failed at t = %.1f s (status %s): %s, alpha_v = %.4f",
                         m.t_s, res.info.status, info.fallback, u)
         self.kf.predict(u - self.u_op, w)
+        if self.sampled:
+            self._ck = self._ck + (u,)
         self._u = u
         tol = 1e-6
         info.status = str(res.info.status)
@@ -390,6 +419,44 @@ class MpcController:
         info.step_time_s = time.perf_counter() - t0
         self.last_info = info
         return u
+
+    def refilter(self, m, fresh: frozenset[str] | None = None) -> bool:
+        """Sampled timing: the measurement ``m`` of the *previous* update's time, now with the
+        readings that arrived after that sample (sensor jitter longer than the sample phase). The
+        filter step of that period is re-run from its prior with all of them (the measurement of
+        time t belongs to the state at t), then predicted with the command of that update, so the
+        next :meth:`update` corrects a prior that has used every reading once. ``fresh``: as
+        :attr:`fresh`, for ``m``. Returns False (nothing done) if
+        ``m`` is not of the previous update's time or the filter has not started."""
+        ck = getattr(self, "_ck", None)
+        if not self.sampled or ck is None or len(ck) < 5 or abs(ck[0] - m.t_s) > 1e-6:
+            return False
+        t_s, x_prior, w, u_prev, u = ck
+        y = np.array([m.t_g, m.t_1, m.t_2, m.t_3, m.t_4]) - self.y_op
+        if fresh is not None:
+            y = np.where([n in fresh for n in OUTPUTS], y, np.nan)
+        self.kf.x_prior = x_prior.copy()
+        x = self.kf.correct(y, w)
+        if self.input_delay_s:
+            x[self.model.n - 1] = u_prev - self.u_op
+        self.monitor.update(self.kf.innovation)      # the complete innovation of that period
+        self.kf.predict(u - self.u_op, w)
+        self._ck = None
+        return True
+
+    def revise(self, m) -> float | None:
+        """Sampled timing: the measurement ``m`` of the last update's time with readings that have
+        arrived since its sample (a second sample in the same period, ``resample_phase_s``): the
+        update is redone from the same prior with them (:attr:`fresh` as for :meth:`update`) and
+        the revised command returned (the plant applies it from its own stamp). None (nothing
+        done) if ``m`` is not of the last update's time."""
+        ck = self._ck
+        if not self.sampled or ck is None or len(ck) < 5 or abs(ck[0] - m.t_s) > 1e-6:
+            return None
+        self.kf.x_prior = ck[1].copy()
+        self._ck = None
+        self._t_next = -math.inf
+        return self.update(m)
 
     def _converge(self, y, u_dev: float, w, steps: int = 2000) -> None:
         """Start-up: run the filter on the first measurement held constant with the valve held,

@@ -27,7 +27,7 @@ from rfgun_ros import topics
 from rfgun_ros.bag.verify import StampLog, cdr_stamp_ns, msg_stamp_ns
 from rfgun_ros.errors import ConfigError
 from rfgun_ros.supervision.inputs import MeasurementAssembler, SensorGuard
-from rfgun_ros.supervision.sampling import LatestSamples
+from rfgun_ros.supervision.sampling import LatestSamples, parse_max_ages, sample_instant
 from rfgun_ros.supervision.valve import CommandHold, ValveMonitor
 
 __all__ = ["MeasurementAssembler", "SensorGuard"]   # (re-exported: their home is rfgun_ros.supervision)
@@ -267,6 +267,9 @@ def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = 
     return node.exit_code if node is not None else 1
 
 
+SIGNALS = (*topics.SENSOR_NAMES, "setpoint", "actuators", "llrf")   # what a controller may sample
+
+
 class ControllerNode(LifecycleNodeMixin, ParamNode):
     """Common adapter of the valve controllers: measurements in, one command per tick out.
 
@@ -315,6 +318,18 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
         "max_age_s": Param(2.5, "sampled: a signal older than this (node-clock s) is stale, i.e. a dropout "
                            "(2.5 control periods: one late or lost sample of a 1 s sensor is bridged, two are not)",
                            positive),
+        "max_age_per_signal": Param("", "sampled: maximum ages of signals at another rate, 'signal:s;...' (e.g. "
+                                    "'t_cw:12.5' for T_cw every 5 s: 2.5 of its periods), overriding max_age_s",
+                                    read_only=True),
+        "sample_phase_s": Param(0.5, "sampled: plant s after each period boundary t_k at which the controller "
+                                "samples the readings stamped t_k and commands (the plant applies the command "
+                                "from its stamp); at least the sensors' latency (readings arriving later are "
+                                "used one period later), on the plant's clock grid (clock_substeps)",
+                                nonneg, read_only=True),
+        "resample_phase_s": Param(0.0, "sampled: plant s after t_k of a second look at the readings of t_k; "
+                                  "if readings came after the first sample (jitter longer than sample_phase_s) "
+                                  "a controller that can (the MPC) revises its command once, stamped then; "
+                                  "0 = off. The sensors' latency bound (e.g. 0.3 s)", nonneg, read_only=True),
     }
 
     def __init__(self, name: str):
@@ -327,9 +342,12 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
         self.unanswered: tuple[int, tuple] | None = None   # (t_ns, completed tick) seen while inactive
         self.named: dict[int, str] = {}   # stamp -> commander named by the set point of that tick
         self.sampled = self.p("timing") == "sampled"
+        parse_max_ages(self.p("max_age_per_signal"), SIGNALS)   # (ConfigError at start: exit 2)
         self.samples = None               # sampled: LatestSamples (created with the assembler's keys)
         self.sample_timer = None
         self.last_sample_ns = -1
+        self.revised_ns = -1
+        self.revisions = 0                # sampled: commands revised by a second look (resample_phase_s)
         if not self.p("sensor_min_degC") < self.p("sensor_max_degC"):
             raise ConfigError(f"parameter {name}.sensor_min_degC/sensor_max_degC = {self.p('sensor_min_degC')}/"
                               f"{self.p('sensor_max_degC')} degC: expected min < max")
@@ -416,11 +434,16 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
             if res is not None:
                 self._handle(t_ns, res)
 
+    def _samples(self) -> LatestSamples:
+        if self.samples is None:
+            ages = parse_max_ages(self.p("max_age_per_signal"), SIGNALS)
+            self.samples = LatestSamples(tuple(self.asm.required), self.FRESH_ONLY,
+                                         {k: v for k, v in ages.items() if k in self.asm.required})
+        return self.samples
+
     def _feed(self, t_ns: int, key: str, values: dict) -> None:
         if self.sampled:
-            if self.samples is None:
-                self.samples = LatestSamples(tuple(self.asm.required), self.FRESH_ONLY)
-            self.samples.add(t_ns, key, values)    # the timer takes the latest samples
+            self._samples().add(t_ns, key, values)    # the timer takes the samples by their stamps
             return
         res = self.asm.add(t_ns, key, values)
         if res is None:
@@ -567,23 +590,72 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
 
     # ---- sampled timing ------------------------------------------------------------------------
     def _on_sample(self) -> None:
-        """Sampled: the measurement at the node clock's now from the latest samples (stale =
-        missing), handled as a new tick (stamped now) with the lockstep rules."""
+        """Sampled: at t_k + sample_phase_s (node clock) the measurement of t_k from the readings
+        by their stamps (rfgun_ros.supervision.sampling; stale = missing), handled as a new tick
+        with the lockstep rules; the command is stamped with the sample instant (now)."""
         now_ns = self.get_clock().now().nanoseconds
-        if now_ns <= self.last_sample_ns:
+        period_ns = topics.seconds_to_ns(self._period_s())
+        t_ns = sample_instant(now_ns, period_ns, topics.seconds_to_ns(self.p("sample_phase_s")))
+        if t_ns <= self.last_sample_ns or t_ns < 0:
+            self._check_resample(now_ns)
             return
-        self.last_sample_ns = now_ns
-        if self.samples is None:
-            self.samples = LatestSamples(tuple(self.asm.required), self.FRESH_ONLY)
-        m = self.samples.sample(now_ns, topics.seconds_to_ns(self.p("max_age_s")))
+        self.last_sample_ns = t_ns
+        self.revised_ns = -1
+        m = self._samples().sample(t_ns, topics.seconds_to_ns(self.p("max_age_s")))
         self.asm.last_raw = self.samples.last_raw     # what the sensor guard checks
         self._handle(now_ns, ("new", m))
 
+    def _check_resample(self, now_ns: int) -> None:
+        """Sampled, ``resample_phase_s`` > 0: once per period, at t_k + resample_phase_s, the
+        readings of t_k that came after the sample revise the command (:meth:`revise_command`)."""
+        phase = self.p("resample_phase_s")
+        t_ns = self.last_sample_ns
+        if not phase or t_ns < 0 or self.revised_ns == t_ns or now_ns < t_ns + topics.seconds_to_ns(phase) \
+                or now_ns >= t_ns + topics.seconds_to_ns(self._period_s()):
+            return
+        self.revised_ns = t_ns
+        if not (self.active and self.ours(now_ns)) or self.hold.holding or self.restart \
+                or self.last_answer_ns < t_ns:
+            return
+        m, fresh = self.previous_sample(None, t_ns)
+        if fresh <= self.samples.fresh:
+            return                                    # nothing new since the sample
+        cmd = self.revise_command(m, fresh)
+        if cmd is None or not math.isfinite(cmd):
+            return
+        cmd = min(max(float(cmd), 0.0), 1.0)
+        self.revisions += 1
+        self.last_cmd = cmd
+        self.last_answer_ns = now_ns
+        self.publish(self.pub_cmd, topics.joint_state(now_ns, [topics.VALVE_JOINT], [cmd], frame_id=self.get_name()))
+
+    def revise_command(self, m, fresh) -> float | None:
+        """Hook (sampled): the command for the measurement ``m`` of the last sample, now with more
+        readings (``fresh``: the value names stamped with its time); None = keep the command."""
+        return None
+
+    def previous_sample(self, m, t_ns: int | None = None):
+        """Sampled: the measurement of the period before ``m`` (or of ``t_ns``) with every reading
+        that has arrived by now (the ones after its sample included), non-finite or out-of-range
+        readings NaN; and the names of its fresh values (stamped with its time)."""
+        if t_ns is None:
+            t_ns = topics.seconds_to_ns(m.t_s) - topics.seconds_to_ns(self._period_s())
+        prev = self.samples.sample(t_ns, topics.seconds_to_ns(self.p("max_age_s")), count=False)
+        lo, hi = self.p("sensor_min_degC"), self.p("sensor_max_degC")
+        bad = {k: math.nan for k in topics.SENSOR_NAMES
+               if not (math.isfinite(getattr(prev, k)) and lo <= getattr(prev, k) <= hi)}
+        return (dataclasses.replace(prev, **bad) if bad else prev), self.samples.look_fresh
+
     def _start_sampling(self) -> None:
         if self.sampled and self.sample_timer is None:
-            # the node clock: with use_sim_time the plant's /clock (real-time mode: Ts / rate_factor wall)
-            self.sample_timer = self.create_timer(self._period_s(), self._on_sample)
-            self.get_logger().info(f"timing sampled: every {self._period_s()} s (node clock), "
+            phase, period = self.p("sample_phase_s"), self._period_s()
+            if not phase < period:
+                raise ConfigError(f"parameter {self.get_name()}.sample_phase_s = {phase} s: expected < the control "
+                                  f"period {period} s")
+            # the node clock (use_sim_time: the plant's /clock); the timer fires on every clock step
+            # (a fraction of the period) and samples once per period at t_k + sample_phase_s
+            self.sample_timer = self.create_timer(period / 100.0, self._on_sample)
+            self.get_logger().info(f"timing sampled: every {period} s at phase {phase} s (node clock), "
                                    f"max age {self.p('max_age_s')} s")
 
     # ---- lifecycle -------------------------------------------------------------------------------
@@ -616,11 +688,11 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
     def on_activate(self, state) -> TransitionCallbackReturn:
         try:
             self.before_activate()
+            self._start_sampling()
         except ConfigError as exc:
             self.get_logger().error(f"activate failed: {exc}")
             return TransitionCallbackReturn.FAILURE
         self.active = True
-        self._start_sampling()
         self.restart = True               # bumpless: reset from the applied valve at the next tick
         self.hold = CommandHold(self.p("hold_average_s"))
         self.get_logger().info("activated: commanding from the next tick")
@@ -670,5 +742,8 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
                                                 "sensor_unconnected_ticks": {k: v for k, v in
                                                                              self.guard.unconnected.items() if v},
                                                 "bad_inputs": self.bad_inputs, "stale_messages": self.stale_messages,
+                                                **({"sampled": {"revisions": self.revisions,
+                                                                "stale": self.samples.stale if self.samples else {}}}
+                                                   if self.sampled else {}),
                                                 "valve_mismatch_ticks": self.valve_mon.mismatch_ticks})
 

@@ -186,16 +186,31 @@ class MpcControllerNode(ControllerNode):
         self.tracked = False
 
     def make_controller(self):
-        return MpcController(self.cfg, self.model_params, time_limit_s=self.p("solver_time_limit_s"))
+        # sampled timing: the command acts sample_phase_s after the measurement's time (its model
+        # has that input delay, MpcController.input_delay_s); lockstep: at the measurement's time
+        return MpcController(self.cfg, self.model_params, time_limit_s=self.p("solver_time_limit_s"),
+                             input_delay_s=self.p("sample_phase_s") if self.sampled else None)
 
     def before_update(self, m) -> None:
-        """Injected solver faults: OSQP's time limit for the windows of ``solver_faults``."""
+        """Sampled: the readings of the previous period that came after its sample re-run that
+        filter step (MpcController.refilter), and only the readings stamped with this
+        measurement's time are new for the filter (MpcController.fresh). Injected solver faults:
+        OSQP's time limit for the windows of ``solver_faults``."""
+        if self.sampled:
+            prev, fresh = self.previous_sample(m)
+            self.controller.refilter(prev, fresh)
+            self.controller.fresh = self.samples.fresh
         if not self.solver_faults:
             return
         inject = any(t0 <= m.t_s < t1 for t0, t1 in self.solver_faults)
         if inject != self.injecting:
             self.controller.set_time_limit(INJECTED_TIME_LIMIT_S if inject else self.p("solver_time_limit_s"))
             self.injecting = inject
+
+    def revise_command(self, m, fresh) -> float | None:
+        """Sampled: the readings of this period that came after the sample (MpcController.revise)."""
+        self.controller.fresh = fresh
+        return self.controller.revise(m)
 
     def after_update(self, t_ns, m, cmd) -> None:
         info = self.controller.last_info

@@ -159,6 +159,11 @@ class PlantSim(ParamNode):
         "sensor_jitter_s": Param(0.0, "real-time mode: each sensor reading is published after a random delay "
                                  "uniform in [0, this] plant s (seeded; tests of sampled timing, as readings "
                                  "arrive through a real control system)", nonneg, read_only=True),
+        "clock_substeps": Param(1, "real-time mode: /clock is published this many times per control period "
+                                "(t_k + i Ts / n; 1 = at the ticks only): a sampled controller's timer then "
+                                "fires between the ticks, at its sample phase (msg_conventions.md, timing modes)",
+                                lambda v: None if isinstance(v, int) and not isinstance(v, bool) and v >= 1 else
+                                "expected an integer >= 1 (clock messages per control period)", read_only=True),
         "sensor_every_ticks": Param("", "real-time mode: sensors published only every n-th tick, "
                                     "'sensor:n;...' (e.g. 't_1:2;t_cw:5': a sensor at a different rate)",
                                     parsed_by(lambda t: parse_sensor_every(t), "sensor:n[;...]"), read_only=True),
@@ -226,6 +231,15 @@ class PlantSim(ParamNode):
             raise ConfigError("parameter plant_sim.command_timing = 'latest' needs mode = 'realtime' (lockstep "
                               "waits for the answers tied to each tick)")
         self.latest_cmd: float | None = None   # latest mode: the last valid command (zero-order hold)
+        self.period_cmds: list[tuple[int, float]] = []   # latest mode: (offset from t_k ns, value) of this period
+        self.substeps = self.p("clock_substeps")
+        self.due_readings: list = []           # jitter on the clock grid: (due offset ns, publisher, msg)
+        self.substep = 0
+        if self.substeps > 1 and self.p("mode") != "realtime":
+            raise ConfigError("parameter plant_sim.clock_substeps > 1 needs mode = 'realtime' (lockstep publishes "
+                              "/clock once per tick)")
+        self.timing = {"commands": 0, "late_valve_command": 0, "split_periods": 0,   # latest mode (stats)
+                       "revised_periods": 0}
         self.jitter_s = self.p("sensor_jitter_s")
         self.every = parse_sensor_every(self.p("sensor_every_ticks"))
         if (self.jitter_s > 0 or self.every) and self.p("mode") != "realtime":
@@ -292,8 +306,20 @@ class PlantSim(ParamNode):
         self._publish_tick()   # real time: the wall clock starts once tick 0 is answered (warm-up)
 
     def _start_wall_clock(self) -> None:
-        period = self.scenario.control_period_s / self.p("rate_factor")
-        self.rt_timer = self.create_timer(period, self._on_rt_tick)
+        period = self.scenario.control_period_s / self.p("rate_factor") / self.substeps
+        self.rt_timer = self.create_timer(period, self._on_rt_substep if self.substeps > 1 else self._on_rt_tick)
+
+    def _on_rt_substep(self) -> None:
+        """clock_substeps > 1: /clock between the ticks (the tick itself at every n-th call)."""
+        self.substep = (self.substep + 1) % self.substeps
+        if self.substep == 0:
+            self._publish_due(None)
+            self._on_rt_tick()
+        elif self.current is not None and not (self.done or self.runner.done):
+            self._publish_due(self.substep * self.period_ns // self.substeps)
+            clk = Clock()
+            clk.clock = topics.ns_to_stamp(self._t_ns() + self.substep * self.period_ns // self.substeps)
+            self.publish(self.pub_clock, clk)
 
     def _supervise(self) -> None:
         now = time.monotonic()
@@ -414,7 +440,12 @@ class PlantSim(ParamNode):
             if v is None or (self.every and self.runner.k % self.every.get(s, 1)):
                 continue
             msg = topics.temperature(t_ns, v, var, s)
-            if self.jitter_s > 0:
+            if self.jitter_s > 0 and self.substeps > 1:
+                # on the plant's clock grid: published just before the first /clock at or after
+                # t_k + jitter (plant s; deterministic in plant time, whatever the machine's load)
+                due = topics.seconds_to_ns(float(self.jitter_rng.uniform(0.0, self.jitter_s)))
+                self.due_readings.append((due, self.pub_sensor[s], msg))
+            elif self.jitter_s > 0:
                 delay = float(self.jitter_rng.uniform(0.0, self.jitter_s)) / self.p("rate_factor")
                 self._later(delay, lambda p=self.pub_sensor[s], msg=msg: self.publish(p, msg))
             else:
@@ -510,6 +541,13 @@ class PlantSim(ParamNode):
             outcome = self.ans.offer(VALVE, self.ans.t_ns, v)
             if outcome in ("ok", "clamped"):
                 self.latest_cmd = self.ans.value[VALVE]
+                # zero-order hold from the command's stamp (its sample time on the node clock): it
+                # applies from t_k + offset; stamped before t_k (late): from t_k, counted
+                offset = topics.stamp_to_ns(msg.header.stamp) - self.ans.t_ns
+                self.timing["commands"] += 1
+                if offset < 0:
+                    self.timing["late_valve_command"] += 1
+                self.period_cmds.append((max(offset, 0), self.latest_cmd))
         else:
             outcome = self.ans.offer(VALVE, topics.stamp_to_ns(msg.header.stamp), v)
         if outcome == "ignored":
@@ -620,8 +658,11 @@ class PlantSim(ParamNode):
         self.current = None
         self.ans.end()
         limited = self.runner.rate_limited
+        from_s, earlier = self._valve_from_s() if self.latest_mode and not stuck and state == "ok" \
+            and self.ans.value[VALVE] is not None else (0.0, ())
+        self.period_cmds = []
         try:
-            self.runner.advance(valve, pfor)
+            self.runner.advance(valve, pfor, valve_from_s=from_s, earlier=earlier)
         except ModelError as exc:
             self.get_logger().error(f"plant simulation failed: {exc}")
             self.exit_code = 1
@@ -638,6 +679,33 @@ class PlantSim(ParamNode):
                 self.rt_timer.cancel()
             return
         self._next_tick()
+
+    def _publish_due(self, offset_ns: int | None) -> None:
+        """Jittered readings due by ``offset_ns`` after t_k (None: all of them, at the next tick)."""
+        keep = []
+        for due, pub, msg in self.due_readings:
+            if offset_ns is None or due <= offset_ns:
+                self.publish(pub, msg)
+            else:
+                keep.append((due, pub, msg))
+        self.due_readings = keep
+
+    def _valve_from_s(self) -> tuple[float, tuple]:
+        """Latest mode: where in the period the commands apply (zero-order hold from each one's
+        stamp, plant s): each stamp's offset rounded up to the integration step (the plant cannot
+        act before the command exists), at most the last step of the period. Returns the last
+        command's offset and the earlier ones ``((offset_s, valve), ...)`` (a revised command)."""
+        step_ns = topics.seconds_to_ns(self.runner.sim.step_s)
+        offs = [(min(-(-off // step_ns) * step_ns, self.period_ns - step_ns), v) for off, v in self.period_cmds]
+        if not offs:
+            return 0.0, ()
+        last = offs[-1][0]
+        earlier = tuple((o * 1e-9, v) for o, v in offs[:-1] if o < last)
+        if last > 0:
+            self.timing["split_periods"] += 1
+        if len(offs) > 1:
+            self.timing["revised_periods"] += 1
+        return last * 1e-9, earlier
 
     def _diagnostics(self) -> None:
         t_ns = self._t_ns()
@@ -685,6 +753,7 @@ class PlantSim(ParamNode):
     def shutdown_hook(self) -> None:
         self.write_stats(self.p("stats_file"), {"ticks": self.runner.k, "missed": self.missed, "missed_ticks": self.missed_ticks,
                                                 "resent": self.resent, "faults": self.counts,
+                                                **({"command_timing": self.timing} if self.latest_mode else {}),
                                                 "flow_control": {**self.flow, "window_ticks": self.window},
                                                 "intruders": sorted(self.intruders), "events": self.events,
                                                 "controller_node": self.controller,

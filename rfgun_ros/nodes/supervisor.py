@@ -40,7 +40,7 @@ from std_msgs.msg import String
 from rfgun_ros import topics
 from rfgun_ros.errors import ConfigError
 from rfgun_ros.model.parameters import load_nominal
-from rfgun_ros.nodes.common import ERROR, OK, WARN, Param, ParamNode, positive, run
+from rfgun_ros.nodes.common import ERROR, OK, WARN, Param, ParamNode, nonneg, positive, run
 from rfgun_ros.scenario import load_scenario
 from rfgun_ros.supervision.modes import (AUTO, BACKUP, HOLD, MANUAL, MODES, MPC, PID, SUPERVISOR, AuditRecord,
                                          ManualValve, ModeMachine, SetpointRamp, SETPOINT_MAX_DEGC,
@@ -112,6 +112,9 @@ class Supervisor(ParamNode):
                                       positive),
         "lifecycle_timeout_s": Param(5.0, "wall s for a controller's lifecycle service to answer", positive),
         "diagnostics_period_s": Param(10.0, "plant s between status messages (and on every change)", positive),
+        "tick_grid_s": Param(0.0, "answer only /clock stamps on this grid of plant s (the control period) and "
+                             "ignore the ones between (plant_sim real-time mode with clock_substeps > 1); "
+                             "0 = answer every /clock", nonneg, read_only=True),
         "stats_file": Param("", "write publish counts and the audit (JSON) here at exit"),
     }
 
@@ -272,6 +275,9 @@ class Supervisor(ParamNode):
     # ---- the tick ------------------------------------------------------------------------------
     def _on_clock(self, msg) -> None:
         t_ns = topics.stamp_to_ns(msg.clock)
+        grid = topics.seconds_to_ns(self.p("tick_grid_s"))
+        if grid and t_ns % grid:
+            return      # a /clock between the ticks (a sub-ticking real-time plant): not a tick
         if t_ns <= self.t_ns:
             if t_ns == self.t_ns and self.sp_sent:     # a re-sent tick: the same answer again
                 self._send_setpoint()
