@@ -1,11 +1,16 @@
 """Sampled timing vs lockstep, side by side (issue #12 "What it must show"): the same scenario and
 controller (a) in lockstep and (b) in sampled timing against plant_sim in real-time mode at
-``--rate`` x with injected sensor jitter (each reading delayed uniformly by 0..``--jitter-s`` plant s)
-and sensors at a different rate (``--every``, default T_1 every 2nd and T_cw every 5th tick).
-Prints peak and RMS of T_g - T_g,SP (true, mK) of both and their ratios, and the plant's missed
-periods. Real processes, loopback DDS, own domain id.
+``--rate`` x with injected sensor jitter (each reading delayed uniformly by 0..``--jitter-s`` plant s,
+on the plant's clock grid of ``--substeps`` per period) and sensors at a different rate
+(``--every``, default T_1 every 2nd and T_cw every 5th tick; each held for 2.5 of its periods).
+The sampled controllers sample the readings of t_k at t_k + ``--phase-s`` (the LLRF's answer is in)
+and revise the command at t_k + ``--resample-phase-s`` (the jitter bound: every reading is in);
+the plant applies each command from its stamp. Prints peak and RMS of T_g - T_g,SP (true, mK) of
+both and their ratios, first in one process in plant time (``in_process``: independent of the
+machine's load), then as real processes on loopback DDS (own domain id; the real-time run depends
+on the load: missed periods and late commands are printed with it).
 
-    .venv/bin/python bench/bench_sampled.py [--controller mpc|pid] [--scenario default] [--rate 20]
+    .venv/bin/python bench/bench_sampled.py [--controller mpc|pid] [--scenario default] [--rate 20] [--graph no]
 """
 from __future__ import annotations
 
@@ -83,6 +88,38 @@ def run(tmp: Path, scenario: str, controller: str, sampled: bool, rate: float, j
             "missed": st["missed"], **({"command_timing": st["command_timing"]} if "command_timing" in st else {})}
 
 
+def in_process(sc, a) -> dict:
+    """The same comparison in one process, in plant time (rfgun_ros.supervision.sampling.
+    run_sampled_loop): independent of the machine's load, the reference for the graph's figure."""
+    import numpy as np
+    from rfgun_ros.control.config import load_mpc_config
+    from rfgun_ros.control.mpc import MpcController
+    from rfgun_ros.control.pid import PidController, PidGains
+    from rfgun_ros.loop import run_closed_loop
+    from rfgun_ros.supervision.sampling import run_sampled_loop
+
+    def make(sampled):
+        if a.controller == "pid":
+            return PidController(PidGains())
+        return MpcController(load_mpc_config(), sc.model_params(), input_delay_s=a.phase_s if sampled else None)
+
+    def fig(t_g, sp):
+        e = (np.asarray(t_g) - np.asarray(sp)) * 1e3
+        return {"peak_mK": float(np.max(np.abs(e))), "peak_at_s": float(np.argmax(np.abs(e)) * sc.control_period_s),
+                "rms_mK": float(np.sqrt(np.mean(e ** 2)))}
+    t0 = time.monotonic()
+    ref = run_closed_loop(sc, make(False), step_s=a.step_s)
+    lock = {**fig(ref.t_g_true, ref.setpoint), "wall_s": time.monotonic() - t0}
+    t0 = time.monotonic()
+    every = parse_sensor_every(a.every)
+    out = run_sampled_loop(sc, make(True), phase_s=a.phase_s, resample_s=a.resample_phase_s, jitter_s=a.jitter_s,
+                           every=every, seed=sc.seed + 1, step_s=a.step_s)
+    smp = {**fig(out["t_g_true"], out["setpoint"]), "wall_s": time.monotonic() - t0, "revisions": out["revisions"],
+           "stale": out["stale"]}
+    return {"lockstep": lock, "sampled": smp, "peak_ratio_sampled_over_lockstep": smp["peak_mK"] / lock["peak_mK"],
+            "rms_ratio_sampled_over_lockstep": smp["rms_mK"] / lock["rms_mK"]}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--controller", choices=["pid", "mpc"], default="mpc")
@@ -98,9 +135,16 @@ def main() -> int:
     ap.add_argument("--step-s", type=float, default=0.1,
                     help="plant integration step (both runs; divides the phase: the command applies from its stamp)")
     ap.add_argument("--skip-lockstep", action="store_true", help="only the sampled run")
+    ap.add_argument("--graph", choices=["yes", "no"], default="yes",
+                    help="no: only the in-process comparison (plant time, no processes)")
     a = ap.parse_args()
     sc = load_scenario(a.scenario)
     tmp = Path(tempfile.mkdtemp(prefix="bench_sampled_"))
+    inproc = in_process(sc, a)
+    print("in process (plant time): " + json.dumps(inproc), file=sys.stderr)
+    if a.graph == "no":
+        print(json.dumps({"scenario": sc.name, "controller": a.controller, "in_process": inproc}, indent=1))
+        return 0
     ref = ({"peak_mK": float("nan"), "rms_mK": float("nan")} if a.skip_lockstep else
            run(tmp / "lockstep", str(sc.source), a.controller, False, a.rate, a.jitter_s, a.every, a.phase_s,
                a.substeps, a.step_s))
@@ -108,7 +152,7 @@ def main() -> int:
               a.substeps, a.step_s, a.resample_phase_s)
     out = {"scenario": sc.name, "plant_s": sc.duration_s, "controller": a.controller, "rate": a.rate,
            "jitter_s": a.jitter_s, "every": a.every, "phase_s": a.phase_s, "resample_phase_s": a.resample_phase_s, "clock_substeps": a.substeps,
-           "integration_step_s": a.step_s, "lockstep": ref, "sampled": smp,
+           "integration_step_s": a.step_s, "in_process": inproc, "lockstep": ref, "sampled": smp,
            "peak_ratio_sampled_over_lockstep": smp["peak_mK"] / ref["peak_mK"],
            "rms_ratio_sampled_over_lockstep": smp["rms_mK"] / ref["rms_mK"]}
     print(json.dumps(out, indent=1))

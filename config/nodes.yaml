@@ -79,6 +79,10 @@ plant_sim:
     # plant s (seeded; tests of sampled timing, as readings arrive through a real control system)
     # [read-only]
     sensor_jitter_s: 0.0
+    # real-time mode: /clock is published this many times per control period (t_k + i Ts / n; 1 = at
+    # the ticks only): a sampled controller's timer then fires between the ticks, at its sample
+    # phase (msg_conventions.md, timing modes) [read-only]
+    clock_substeps: 1
     # real-time mode: sensors published only every n-th tick, 'sensor:n;...' (e.g. 't_1:2;t_cw:5': a
     # sensor at a different rate) [read-only]
     sensor_every_ticks: ""
@@ -141,6 +145,20 @@ pid_controller:
     # sampled: a signal older than this (node-clock s) is stale, i.e. a dropout (2.5 control
     # periods: one late or lost sample of a 1 s sensor is bridged, two are not)
     max_age_s: 2.5
+    # sampled: maximum ages of signals at another rate, 'signal:s;...' (e.g. 't_cw:12.5' for T_cw
+    # every 5 s: 2.5 of its periods), overriding max_age_s [read-only]
+    max_age_per_signal: ""
+    # sampled: plant s after each period boundary t_k at which the controller samples the readings
+    # stamped t_k and commands (the plant applies the command from its stamp; the MPC models this
+    # delay). 0.1 s: the LLRF's answer of t_k is in, and each 0.1 s of delay costs ~0.3 mK of peak
+    # after an RF step (docs/control_system.md); on the node clock's grid (plant_sim clock_substeps)
+    # [read-only]
+    sample_phase_s: 0.1
+    # sampled: plant s after t_k of a second look at the readings of t_k; if readings came after the
+    # first sample (jitter longer than sample_phase_s) a controller that can (the MPC) revises its
+    # command once, stamped then; 0 = off. 0.3 s: the latency bound of the gun's sensors (issue #12)
+    # [read-only]
+    resample_phase_s: 0.3
     # proportional gain, valve fraction per K of T_g - T_g,SP
     kp_per_K: 1.5
     # integral time in s
@@ -202,6 +220,20 @@ mpc_controller:
     # sampled: a signal older than this (node-clock s) is stale, i.e. a dropout (2.5 control
     # periods: one late or lost sample of a 1 s sensor is bridged, two are not)
     max_age_s: 2.5
+    # sampled: maximum ages of signals at another rate, 'signal:s;...' (e.g. 't_cw:12.5' for T_cw
+    # every 5 s: 2.5 of its periods), overriding max_age_s [read-only]
+    max_age_per_signal: ""
+    # sampled: plant s after each period boundary t_k at which the controller samples the readings
+    # stamped t_k and commands (the plant applies the command from its stamp; the MPC models this
+    # delay). 0.1 s: the LLRF's answer of t_k is in, and each 0.1 s of delay costs ~0.3 mK of peak
+    # after an RF step (docs/control_system.md); on the node clock's grid (plant_sim clock_substeps)
+    # [read-only]
+    sample_phase_s: 0.1
+    # sampled: plant s after t_k of a second look at the readings of t_k; if readings came after the
+    # first sample (jitter longer than sample_phase_s) a controller that can (the MPC) revises its
+    # command once, stamped then; 0 = off. 0.3 s: the latency bound of the gun's sensors (issue #12)
+    # [read-only]
+    resample_phase_s: 0.3
     # MPC tuning YAML ('' = shipped config/mpc.yaml) [read-only]
     tuning_file: ""
     # '' = the tuning file's, or one of paper, offset_free, offset_free_ff [read-only]
@@ -346,6 +378,10 @@ supervisor:
     lifecycle_timeout_s: 5.0
     # plant s between status messages (and on every change)
     diagnostics_period_s: 10.0
+    # answer only /clock stamps on this grid of plant s (the control period) and ignore the ones
+    # between (plant_sim real-time mode with clock_substeps > 1); 0 = answer every /clock [read-
+    # only]
+    tick_grid_s: 0.0
     # write publish counts and the audit (JSON) here at exit
     stats_file: ""
 

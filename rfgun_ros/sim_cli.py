@@ -146,12 +146,17 @@ def run_sim(args) -> int:
                       # supervised graph: the active one of the supervisor's commanders is applied
                       "controller_node": ",".join(topics.COMMANDERS) if args.controller != "none" else "",
                       "command_timing": "latest" if args.timing == "sampled" else "tied",
+                      # sampled: /clock every 0.1 s and commands applied from their stamps at 0.1 s
+                      # resolution (the controllers' sample phases 0.1 / 0.3 s, msg_conventions.md)
+                      **({"clock_substeps": 10, "integration_step_s": 0.1} if args.timing == "sampled" else {}),
                       "plant_params_file": str(Path(args.plant_params).resolve()) if args.plant_params else ""},
         # the supervisor (#12): set point from the scenario's profile; AUTO = mpc, BACKUP = pid
         # (no use_sim_time: it works on the stamps of /clock and saves the time source's copy)
         "supervisor": {"scenario": scenario_path, "use_sim_time": False, "stats_file": stats["supervisor"],
                        "mode": "AUTO" if args.controller == "mpc" else "BACKUP",
-                       "manage_controllers": args.controller != "none"},
+                       "manage_controllers": args.controller != "none",
+                       **({"tick_grid_s": load_scenario(scenario_path).control_period_s}
+                          if args.timing == "sampled" else {})},
     }
     # both controllers run as managed nodes, configured and inactive until the supervisor
     # activates one (#12)

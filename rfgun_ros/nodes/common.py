@@ -321,15 +321,17 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
         "max_age_per_signal": Param("", "sampled: maximum ages of signals at another rate, 'signal:s;...' (e.g. "
                                     "'t_cw:12.5' for T_cw every 5 s: 2.5 of its periods), overriding max_age_s",
                                     read_only=True),
-        "sample_phase_s": Param(0.5, "sampled: plant s after each period boundary t_k at which the controller "
+        "sample_phase_s": Param(0.1, "sampled: plant s after each period boundary t_k at which the controller "
                                 "samples the readings stamped t_k and commands (the plant applies the command "
-                                "from its stamp); at least the sensors' latency (readings arriving later are "
-                                "used one period later), on the plant's clock grid (clock_substeps)",
+                                "from its stamp; the MPC models this delay). 0.1 s: the LLRF's answer of t_k is "
+                                "in, and each 0.1 s of delay costs ~0.3 mK of peak after an RF step "
+                                "(docs/control_system.md); on the node clock's grid (plant_sim clock_substeps)",
                                 nonneg, read_only=True),
-        "resample_phase_s": Param(0.0, "sampled: plant s after t_k of a second look at the readings of t_k; "
+        "resample_phase_s": Param(0.3, "sampled: plant s after t_k of a second look at the readings of t_k; "
                                   "if readings came after the first sample (jitter longer than sample_phase_s) "
                                   "a controller that can (the MPC) revises its command once, stamped then; "
-                                  "0 = off. The sensors' latency bound (e.g. 0.3 s)", nonneg, read_only=True),
+                                  "0 = off. 0.3 s: the latency bound of the gun's sensors (issue #12)",
+                                  nonneg, read_only=True),
     }
 
     def __init__(self, name: str):
@@ -348,6 +350,7 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
         self.last_sample_ns = -1
         self.revised_ns = -1
         self.revisions = 0                # sampled: commands revised by a second look (resample_phase_s)
+        self.late_samples = 0             # sampled: samples taken > 5 % of a period after the phase
         if not self.p("sensor_min_degC") < self.p("sensor_max_degC"):
             raise ConfigError(f"parameter {name}.sensor_min_degC/sensor_max_degC = {self.p('sensor_min_degC')}/"
                               f"{self.p('sensor_max_degC')} degC: expected min < max")
@@ -601,6 +604,13 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
             return
         self.last_sample_ns = t_ns
         self.revised_ns = -1
+        late = now_ns - t_ns - topics.seconds_to_ns(self.p("sample_phase_s"))
+        if late > period_ns // 20:
+            self.late_samples += 1     # the clock stepped past the phase (coarse /clock, or this node late)
+            if self.late_samples == 1:
+                self.get_logger().warning(f"t = {t_ns * 1e-9:.1f} s: sampled {late * 1e-9:.2f} s after "
+                                          f"sample_phase_s = {self.p('sample_phase_s')} s (the node clock steps "
+                                          "coarser than the phase, or this node runs late); counted")
         m = self._samples().sample(t_ns, topics.seconds_to_ns(self.p("max_age_s")))
         self.asm.last_raw = self.samples.last_raw     # what the sensor guard checks
         self._handle(now_ns, ("new", m))
@@ -743,6 +753,7 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
                                                                              self.guard.unconnected.items() if v},
                                                 "bad_inputs": self.bad_inputs, "stale_messages": self.stale_messages,
                                                 **({"sampled": {"revisions": self.revisions,
+                                                                "late_samples": self.late_samples,
                                                                 "stale": self.samples.stale if self.samples else {}}}
                                                    if self.sampled else {}),
                                                 "valve_mismatch_ticks": self.valve_mon.mismatch_ticks})

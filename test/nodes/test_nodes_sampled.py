@@ -1,6 +1,8 @@
-"""Sampled timing (#12 item 3): the controllers on their own timer (node clock) with the latest
-valid sample of each signal, against plant_sim in real-time mode applying the latest command
-(zero-order hold, missed periods counted), compared side by side with lockstep on the same scenario."""
+"""Sampled timing (#12 item 3) as processes: the MPC on its own clock (sample at t_k + 0.1 s, revise at
+t_k + 0.3 s) against plant_sim in real-time mode with /clock every 0.1 s, sensor jitter 0-0.3 s (plant
+time, on the clock grid), T_1 every 2nd and T_cw every 5th tick and a T_g dropout; the plant applies
+each command from its stamp. One graph (the lockstep comparison is in-process:
+test/supervision/test_supervision_sampling.py and bench/bench_sampled.py)."""
 from __future__ import annotations
 
 import json
@@ -13,11 +15,28 @@ from test_nodes_supervisor import S, Operator, _by_stamp, _commands, _graph, _sc
 
 pytestmark = pytest.mark.integration
 
+N = 90                      # ticks (1 s)
+DROP = (70, 76)             # T_g not published for 70 <= t < 76 s
 
-def _run(tmp_path, ros_env, scn, mode, controller_timing, plant_extra):
-    tmp_path.mkdir(parents=True, exist_ok=True)
-    ctrl = {"timing": controller_timing}
-    la, bag = _graph(tmp_path, ros_env, scn, mode, plant_extra=plant_extra, mpc_extra=ctrl, pid_extra=ctrl)
+
+def test_sampled_mpc_stamps_dropout_and_rates(tmp_path, ros_env):
+    """Behaviour that holds under any load (nothing here is a wall-clock band):
+    - commands only from the mode's commander, stamped with sample instants on the node clock (the
+      plant's 0.1 s grid), one per sample plus one per revision; the plant counted every command
+      it got while running;
+    - a sensor at another rate is used at its own rate: T_cw (every 5 s, max age 12.5 s) is never
+      stale after t = 0, T_1 (every 2nd tick) never either;
+    - a stale signal is a dropout with the lockstep rules: T_g missing 70-75 s (last reading 69 s,
+      max age 2.5 s) is stale from the sample of t = 72 s on -> the valve is held at each sample
+      with T_g stale (72-75 s; also 76 s or 0 s if that reading came after the sample);
+    - no runaway through a +0.5 K cold-water step."""
+    scn = _scenario(tmp_path, N, "smp", cw_step=(20.0, 0.5))
+    ctrl = {"timing": "sampled", "sample_phase_s": 0.1, "resample_phase_s": 0.3, "max_age_per_signal": "t_cw:12.5"}
+    plant = {"mode": "realtime", "rate_factor": 10.0, "command_timing": "latest", "clock_substeps": 10,
+             "integration_step_s": 0.1, "sensor_jitter_s": 0.3, "sensor_every_ticks": "t_1:2;t_cw:5",
+             "sensor_faults": f"t_g:dropout:{DROP[0]}:{DROP[1]}"}
+    la, bag = _graph(tmp_path, ros_env, scn, "AUTO", plant_extra=plant, mpc_extra=ctrl, pid_extra=ctrl,
+                     supervisor_extra={"tick_grid_s": 1.0})
     op = Operator(ros_env)
     try:
         op.ready(la)
@@ -26,36 +45,26 @@ def _run(tmp_path, ros_env, scn, mode, controller_timing, plant_extra):
     finally:
         op.close()
         la.stop()
+    st = json.loads((tmp_path / "plant_sim.json").read_text())
+    mpc = json.loads((tmp_path / "mpc_controller.json").read_text())
     truth = _by_stamp(bag, topics.TRUTH_T_G)
     sp = _by_stamp(bag, topics.SETPOINT)
+    assert len(truth) == N and set(truth) == {k * S for k in range(N)}
     dev = np.array([truth[k] - sp[k] for k in sorted(truth)]) * 1e3
-    return dev, bag, json.loads((tmp_path / "plant_sim.json").read_text())
-
-
-@pytest.mark.parametrize("mode", ["BACKUP", "AUTO"])
-def test_sampled_against_realtime_plant_matches_lockstep(tmp_path, ros_env, mode):
-    """Same scenario (cold-water step), same controller: lockstep vs sampled at 10x real time.
-    The sampled loop holds T_g inside the +-10 mK band throughout; its commands come only from the
-    mode's commander, stamped with its own sample times on the node clock (whole periods, one per
-    period, increasing). The peak/RMS comparison with lockstep is printed, not asserted: in real
-    time it depends on the machine's load (measured on the shared 2-core machine: PID RMS +10..48 %,
-    MPC RMS +48..140 % of lockstep, peaks up to 3x; the sampled loop sees readings one period
-    older) -- bench/bench_sampled.py measures it."""
-    n = 150
-    scn = _scenario(tmp_path, n, "smp", cw_step=(40.0, 0.1))
-    ref, _bag, _st = _run(tmp_path / "lockstep", ros_env, scn, mode, "lockstep", {})
-    dev, bag, st = _run(tmp_path / "sampled", ros_env, scn, mode, "sampled",
-                        {"mode": "realtime", "rate_factor": 10.0, "command_timing": "latest"})
-    assert len(dev) == len(ref) == n
-    peak, peak_ref = np.max(np.abs(dev)), np.max(np.abs(ref))
-    rms, rms_ref = np.sqrt(np.mean(dev ** 2)), np.sqrt(np.mean(ref ** 2))
-    print(f"{mode}: peak {peak:.3f} vs {peak_ref:.3f} mK, rms {rms:.3f} vs {rms_ref:.3f} mK, missed {st['missed']}")
-    # the band (+-10 mK) is not asserted for sampled timing: its wall-clock jitter depends on machine
-    # load (bench/bench_sampled.py measures it); what holds under any load: no runaway (capture range)
-    assert peak_ref < 10.0 and peak < 38.0, (peak, peak_ref)
+    print(f"peak {np.max(np.abs(dev)):.3f} mK, rms {np.sqrt(np.mean(dev ** 2)):.3f} mK, plant {st['command_timing']}, "
+          f"missed {st['missed']}, mpc {mpc['sampled']}, held {mpc['held_ticks']}")
+    assert np.max(np.abs(dev)) < 38.0                               # no runaway (capture range)
     cmds = _commands(bag)
-    commander = "pid_controller" if mode == "BACKUP" else "mpc_controller"
-    assert {c[1] for c in cmds} == {commander}
+    assert cmds and {c[1] for c in cmds} == {"mpc_controller"}
     stamps = [c[0] for c in cmds]
-    assert stamps == sorted(set(stamps)) and all(s % S == 0 for s in stamps)   # one per node-clock period
-    assert len(stamps) >= n - 1 - st["missed"].get("valve_command", 0) - 2   # (start and end of the run)
+    assert stamps == sorted(set(stamps)) and all(t % (S // 10) == 0 for t in stamps)   # node clock: the 0.1 s grid
+    # every sample answered once, plus its revisions: nothing else is published
+    assert len(cmds) == mpc["ticks"] + mpc["sampled"]["revisions"], (len(cmds), mpc["ticks"], mpc["sampled"])
+    assert mpc["sampled"]["revisions"] > 0
+    during = [c for c in cmds if c[0] < (N - 1) * S]               # (the last period's may come after the end)
+    assert len(during) <= st["command_timing"]["commands"] <= len(cmds)
+    stale = mpc["sampled"]["stale"]
+    assert stale["t_cw"] <= 1 and stale["t_1"] <= 1                 # (at most the very first sample)
+    # T_g stale: 72-75 s, at 76 s if its reading came after that sample, at 0 s if the first one did
+    assert 4 <= stale["t_g"] <= 6, stale
+    assert mpc["held_ticks"] == stale["t_g"]                       # each stale T_g sample held the valve
