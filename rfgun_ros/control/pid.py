@@ -70,4 +70,15 @@ class PidController:
         return u
 
     def update(self, m) -> float:
+        self._before = (self._u0, self._i, self._d, self._y_prev, self._first, m.t_s)
+        return self.step(m.t_g, m.setpoint)
+
+    def revise(self, m) -> float | None:
+        """Sampled timing: the step of the last :meth:`update` redone with ``m``, the same
+        measurement time with a reading that came after that sample (T_g of t_k instead of the
+        held one of t_k-1); None if ``m`` is not of the last update's time."""
+        before = getattr(self, "_before", None)
+        if before is None or abs(before[5] - m.t_s) > 1e-6:
+            return None
+        self._u0, self._i, self._d, self._y_prev, self._first, _t = before
         return self.step(m.t_g, m.setpoint)

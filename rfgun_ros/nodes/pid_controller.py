@@ -7,6 +7,7 @@ and can be changed at run time; a change is validated and applied from the next 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import fields
 
 from rfgun_ros.control.config import load_pid_gains
@@ -51,6 +52,13 @@ class PidControllerNode(ControllerNode):
     def on_params_changed(self, names) -> None:
         if self.controller is not None:
             self.controller.g = self._gains()
+
+    def revise_command(self, m, fresh) -> float | None:
+        """Sampled: T_g of this period came after the sample (the held one was used): the step is
+        redone with it (PidController.revise)."""
+        if "t_g" not in fresh or "t_g" in self.samples.fresh or not math.isfinite(m.t_g):
+            return None
+        return self.controller.revise(m)
 
     def after_update(self, t_ns, m, cmd) -> None:
         if t_ns < self.next_diag_ns:

@@ -145,9 +145,10 @@ def run_sampled_loop(scenario, controller, *, phase_s: float, resample_s: float 
     MPC (``input_delay_s = phase_s``) first re-runs its filter over the last period with the
     readings that came after that sample (:meth:`MpcController.refilter`), then updates; with
     ``resample_s`` > 0 it revises the command at t_k + resample_s if more readings of t_k came
-    (:meth:`MpcController.revise`). The plant applies each command from its stamp (zero-order
-    hold). Any other controller is updated once per sample and holds the applied valve while T_g
-    is stale. Returns a :class:`rfgun_ros.loop.LoopLog`-like dict of arrays: ``t_s``,
+    (:meth:`MpcController.revise`). Any other controller is updated once per sample (T_g: the
+    latest reading) and, if it has ``revise``, redoes that step at t_k + resample_s when T_g of
+    t_k came after the sample (:meth:`PidController.revise`). While T_g is stale the applied valve
+    is held. The plant applies each command from its stamp (zero-order hold). Returns a :class:`rfgun_ros.loop.LoopLog`-like dict of arrays: ``t_s``,
     ``t_g_true``, ``setpoint``, ``valve`` and the counts ``revisions``, ``stale``.
     """
     import dataclasses
@@ -223,6 +224,14 @@ def run_sampled_loop(scenario, controller, *, phase_s: float, resample_s: float 
                         revisions += 1
         else:
             cmd = controller.update(ms)
+            if resample_s > 0 and hasattr(controller, "revise"):
+                arrive(m.t_s + resample_s)
+                m2 = ls.sample(t_ns, max_age_ns, count=False)
+                if "t_g" in ls.look_fresh and "t_g" not in ls.fresh:
+                    revised = controller.revise(m2)
+                    if revised is not None:
+                        earlier, cmd = ((phase_s, cmd),), revised
+                        revisions += 1
         plant.advance(cmd, p_avg, valve_from_s=resample_s if earlier else phase_s, earlier=earlier)
         out["t_s"][k], out["t_g_true"][k], out["setpoint"][k] = m.t_s, m.t_g_true, m.setpoint
         out["valve"][k] = plant.valve_applied

@@ -30,7 +30,7 @@ def test_sampled_mpc_stamps_dropout_and_rates(tmp_path, ros_env):
       max age 2.5 s) is stale from the sample of t = 72 s on -> the valve is held at each sample
       with T_g stale (72-75 s; also 76 s or 0 s if that reading came after the sample);
     - no runaway through a +0.5 K cold-water step."""
-    scn = _scenario(tmp_path, N, "smp", cw_step=(20.0, 0.5))
+    scn = _scenario(tmp_path, N, "smp", cw_step=(40.0, 0.5))
     ctrl = {"timing": "sampled", "sample_phase_s": 0.1, "resample_phase_s": 0.3, "max_age_per_signal": "t_cw:12.5"}
     plant = {"mode": "realtime", "rate_factor": 10.0, "command_timing": "latest", "clock_substeps": 10,
              "integration_step_s": 0.1, "sensor_jitter_s": 0.3, "sensor_every_ticks": "t_1:2;t_cw:5",

@@ -149,7 +149,7 @@ def test_sampled_loop_with_delay_model_near_lockstep_and_the_naive_one_not(tmp_p
     y(t_k)) are worse in both."""
     sc = _cw_scenario(tmp_path)
     cfg, params = load_mpc_config(), sc.model_params()
-    ref = _dev(run_closed_loop(sc, MpcController(cfg, params)))
+    ref = _dev(run_closed_loop(sc, MpcController(cfg, params), step_s=0.1))
     every = {"t_1": 2, "t_cw": 5}
     good = run_sampled_loop(sc, MpcController(cfg, params, input_delay_s=0.1), phase_s=0.1, resample_s=0.3,
                             jitter_s=0.3, every=every, seed=3)
@@ -161,3 +161,19 @@ def test_sampled_loop_with_delay_model_near_lockstep_and_the_naive_one_not(tmp_p
     npeak, nrms = _dev(naive)
     print("lockstep", ref, "sampled", (peak, rms), "naive", (npeak, nrms))
     assert npeak > peak and nrms > rms, (npeak, nrms, peak, rms)
+
+
+def test_sampled_pid_revision_takes_the_late_reading(tmp_path):
+    """The PID has no model of the delay: with T_g of t_k late in 2/3 of the samples it would
+    work on T_g of t_k - Ts there (the shipped gains are unstable with a whole period of delay);
+    redoing the step at t_k + 0.3 s with the late T_g brings it back near lockstep."""
+    from rfgun_ros.control.pid import PidController, PidGains
+    sc = _cw_scenario(tmp_path)
+    ref = _dev(run_closed_loop(sc, PidController(PidGains()), step_s=0.1))
+    kw = dict(phase_s=0.1, jitter_s=0.3, every={"t_cw": 5}, seed=3)
+    late = run_sampled_loop(sc, PidController(PidGains()), **kw)
+    rev = run_sampled_loop(sc, PidController(PidGains()), resample_s=0.3, **kw)
+    print("lockstep", ref, "late T_g held", _dev(late), "revised", _dev(rev), rev["revisions"])
+    assert late["revisions"] == 0 and rev["revisions"] > sc.n_ticks // 2
+    assert _dev(rev)[0] < 1.3 * ref[0] and _dev(rev)[1] < 1.3 * ref[1]
+    assert _dev(late)[1] > _dev(rev)[1]
