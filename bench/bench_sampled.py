@@ -151,7 +151,8 @@ def main() -> int:
     smp = run(tmp / "sampled", str(sc.source), a.controller, True, a.rate, a.jitter_s, a.every, a.phase_s,
               a.substeps, a.step_s, a.resample_phase_s)
     out = {"scenario": sc.name, "plant_s": sc.duration_s, "controller": a.controller, "rate": a.rate,
-           "jitter_s": a.jitter_s, "every": a.every, "phase_s": a.phase_s, "resample_phase_s": a.resample_phase_s, "clock_substeps": a.substeps,
+           "jitter_s": a.jitter_s, "every": a.every, "phase_s": a.phase_s, "resample_phase_s": a.resample_phase_s,
+           "clock_substeps": a.substeps,
            "integration_step_s": a.step_s, "in_process": inproc, "lockstep": ref, "sampled": smp,
            "peak_ratio_sampled_over_lockstep": smp["peak_mK"] / ref["peak_mK"],
            "rms_ratio_sampled_over_lockstep": smp["rms_mK"] / ref["rms_mK"]}

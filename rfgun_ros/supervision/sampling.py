@@ -22,10 +22,14 @@ Pure module: no rclpy.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
+import numpy as np
+
 from rfgun_ros.errors import ConfigError
-from rfgun_ros.loop import Measurement
+from rfgun_ros.loop import LlrfRunner, Measurement, PlantRunner
+from rfgun_ros.supervision.modes import SETPOINT_MAX_DEGC, SETPOINT_MIN_DEGC, SETPOINT_RATE_K_PER_S, SetpointRamp
 
 HISTORY = 4      # readings kept per signal (stamps): the sample's and the previous periods'
 
@@ -148,16 +152,10 @@ def run_sampled_loop(scenario, controller, *, phase_s: float, resample_s: float 
     (:meth:`MpcController.revise`). Any other controller is updated once per sample (T_g: the
     latest reading) and, if it has ``revise``, redoes that step at t_k + resample_s when T_g of
     t_k came after the sample (:meth:`PidController.revise`). While T_g is stale the applied valve
-    is held. The plant applies each command from its stamp (zero-order hold). Returns a :class:`rfgun_ros.loop.LoopLog`-like dict of arrays: ``t_s``,
+    is held. The plant applies each command from its stamp (zero-order hold). Returns a dict of
+    arrays like :class:`rfgun_ros.loop.LoopLog`'s: ``t_s``,
     ``t_g_true``, ``setpoint``, ``valve`` and the counts ``revisions``, ``stale``.
     """
-    import dataclasses
-
-    import numpy as np
-
-    from rfgun_ros.loop import LlrfRunner, PlantRunner
-    from rfgun_ros.supervision.modes import SETPOINT_MAX_DEGC, SETPOINT_MIN_DEGC, SETPOINT_RATE_K_PER_S, SetpointRamp
-
     every = dict(every or {})
     plant = PlantRunner(scenario, step_s=step_s)
     llrf = LlrfRunner(scenario, plant.params)
