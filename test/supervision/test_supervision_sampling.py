@@ -177,3 +177,28 @@ def test_sampled_pid_revision_takes_the_late_reading(tmp_path):
     assert late["revisions"] == 0 and rev["revisions"] > sc.n_ticks // 2
     assert _dev(rev)[0] < 1.3 * ref[0] and _dev(rev)[1] < 1.3 * ref[1]
     assert _dev(late)[1] > _dev(rev)[1]
+
+
+def test_plant_applies_a_command_from_its_offset_in_the_period():
+    """PlantRunner.advance(valve_from_s): the same valve split at 0.5 s is the whole period (to
+    rounding); a valve opened at 0.5 s cools the gun over that period by about half as much as one
+    opened at 0 s (the valve and pipe lags make it less than half), and the readback is the command
+    either way; ``earlier`` applies a first command from its own offset."""
+    from rfgun_ros.loop import PlantRunner
+    sc = load_scenario("short")
+
+    def after(v, **kw):
+        p = PlantRunner(sc, step_s=0.1)
+        p.advance(v, p.p_for_W, **kw)
+        return p, p.sim.x[0]
+    p0 = PlantRunner(sc, step_s=0.1)
+    v0, x0 = p0.valve_applied, p0.sim.x[0]
+    _, same = after(v0, valve_from_s=0.5)
+    _, whole = after(v0)
+    assert abs(same - whole) < 1e-12
+    p_full, full = after(v0 + 0.05)
+    p_half, half = after(v0 + 0.05, valve_from_s=0.5)
+    assert p_full.valve_applied == p_half.valve_applied == pytest.approx(v0 + 0.05)
+    assert full < half < x0 and (x0 - half) < 0.5 * (x0 - full)
+    _, two = after(v0 + 0.05, valve_from_s=0.5, earlier=((0.2, v0 + 0.05),))   # open from 0.2 s on
+    assert full < two < half
