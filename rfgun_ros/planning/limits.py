@@ -46,7 +46,7 @@ from rfgun_ros.model.plant import GunPlant
 from rfgun_ros.model.trim import trim
 from rfgun_ros.planning.model import LandingLaw, LawTuning, StateEstimator, dissipated_W, inversion_law
 from rfgun_ros.planning.restart import ImmediateRestart, RfRestart
-from rfgun_ros.planning.rig import CASES, DEFAULT_MAX_HEATER_STEP, Case, Rig, RfStatus, recovery_time_s
+from rfgun_ros.planning.rig import CASES, DEFAULT_MAX_HEATER_STEP, Case, Rig, RfStatus, recovery_time_full_s
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP
 
 log = logging.getLogger(__name__)
@@ -79,7 +79,7 @@ class OraclePolicy:
         self.field_lead_s = field_lead_s
         self.plant = GunPlant(params)
         self.plan = plan
-        self.t_res = params.setpoint_degC
+        self.t_res = params.resonance_temperature_degC     # eq. (18): the cavity's, not the set point
         op = trim(self.plant)
         self.valve_op, self.heater_op = op.valve, params.heater_fraction
         self.max_valve_step, self.max_heater_step = max_valve_step, max_heater_step
@@ -146,7 +146,7 @@ class LimitResult:
 
 
 def _run_from(rig: Rig, policy: OraclePolicy, n: int):
-    t, tg = np.empty(n), np.empty(n)
+    t, tg, full = np.empty(n), np.empty(n), np.zeros(n, bool)
     for k in range(n):
         st = rig.status()
         m = rig.measure()
@@ -154,8 +154,8 @@ def _run_from(rig: Rig, policy: OraclePolicy, n: int):
         if policy.rf_permit:
             rig.permit()
         rig.advance(v, h)
-        t[k], tg[k] = m.t_s, m.t_g_true
-    return t, tg
+        t[k], tg[k], full[k] = m.t_s, m.t_g_true, st.on and st.field_fraction >= 1.0
+    return t, tg, full
 
 
 class LimitProblem:
@@ -163,12 +163,16 @@ class LimitProblem:
 
     def __init__(self, case: Case, *, params: PlantParams | None = None, restart: RfRestart | None = None,
                  hold_s: float = 300.0, horizon_s: float | None = None,
-                 max_heater_step: float = DEFAULT_MAX_HEATER_STEP):
+                 max_heater_step: float = DEFAULT_MAX_HEATER_STEP, rig=None):
+        """``rig``: the plant + RF to optimise on (default: :class:`Rig` of ``case``, noise-free,
+        with ``restart``); e.g. a :class:`~rfgun_ros.planning.rig.ScenarioRig` of a noise-free scenario
+        (then ``restart`` is the profile the oracle plans with, from the RF-off end)."""
         self.case = case
         self.params = params or load_nominal()
         self.restart = restart or ImmediateRestart()
         self.hold_s = hold_s
-        self.rig = Rig(case, restart=self.restart, noise_K=0.0, max_heater_step=max_heater_step)
+        self.rig = rig if rig is not None else Rig(case, restart=self.restart, noise_K=0.0,
+                                                   max_heater_step=max_heater_step)
         self.policy = OraclePolicy(self.params, PlanParams(), max_heater_step=max_heater_step,
                                    restart=None if isinstance(self.restart, ImmediateRestart) else self.restart)
         self.policy.rf_permit = case.startup_degC is None
@@ -199,9 +203,10 @@ class LimitProblem:
         rig, pol = copy.deepcopy(self._snap[0]), copy.deepcopy(self._snap[1])
         pol.plan = plan
         pol._law = None
-        t, tg = _run_from(rig, pol, int(self.horizon_s + self.hold_s))
+        t, tg, full = _run_from(rig, pol, int(self.horizon_s + self.hold_s))
         self.evaluations += 1
-        tr = recovery_time_s(t, tg, self.params.setpoint_degC, self.rf_end_s)
+        # back inside the band for good with the RF at full field (issue #11's definition)
+        tr = recovery_time_full_s(t, tg, self.params.setpoint_degC, self.rf_end_s, full)
         if tr > self.horizon_s:
             tr = math.inf
         return tr + (self.rf_end_s - self.t_from_s), t, tg

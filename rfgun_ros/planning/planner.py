@@ -37,6 +37,7 @@ import numpy as np
 
 from rfgun_ros.control.config import load_mpc_config
 from rfgun_ros.control.mpc import MpcController
+from rfgun_ros.errors import ConfigError
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP
 from rfgun_ros.model.parameters import PlantParams
 from rfgun_ros.model.plant import GunPlant
@@ -158,7 +159,9 @@ class RecoveryPlanner:
         self.plant = GunPlant(params)
         self.cfg = config or PlannerConfig()
         self.mpc = mpc or MpcController(load_mpc_config(None, variant="offset_free_ff"), params)
-        self.t_res = params.setpoint_degC          # resonance temperature (eq. (17))
+        # the cavity's resonance temperature as the model knows it (eq. (18): tan psi = alpha (T_g -
+        # T_res)); not the set point, which an operator (or the resonance tracker) may move
+        self.t_res = params.resonance_temperature_degC
         self.max_valve_step = max_valve_step
         self.max_heater_step = max_heater_step
         self.period_s = period_s
@@ -171,6 +174,16 @@ class RecoveryPlanner:
                               integral_per_K_s=self.cfg.integral_per_K_s, gate_K=self.cfg.integral_gate_K,
                               period_s=period_s)
         self.reset(self.valve_op, self.heater_op)
+
+    def set_resonance(self, t_res_degC: float) -> None:
+        """Use ``t_res_degC`` as the resonance temperature from now on (e.g. a supervisor that knows
+        the drift from the LLRF's measured detuning): standby target, capture range, landing."""
+        t = float(t_res_degC)
+        if not math.isfinite(t):
+            raise ConfigError(f"resonance temperature = {t_res_degC!r}: expected a finite temperature in degC")
+        self.t_res = t
+        self.predictor.t_res = t
+        self.law.t_res = t
 
     # ---- protocol ---------------------------------------------------------------------------
     def reset(self, valve: float, heater: float | None = None) -> None:

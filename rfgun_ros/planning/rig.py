@@ -2,12 +2,13 @@
 
 Built on :class:`rfgun_ros.loop.PlantRunner` (the true plant of the node graph, its valve slew
 limit and sensor noise) and the LLRF amplitude loop of :mod:`rfgun_ros.model.llrf` stepped
-pulse by pulse like :class:`rfgun_ros.loop.LlrfRunner`. Added here, until helper "rf"'s code is
-merged:
+pulse by pulse like :class:`rfgun_ros.loop.LlrfRunner`, against the cavity's resonance T_res(t)
+of the plant (``resonance_temperature_degC`` plus the scenario's ``resonance_drift``: eq. (18) as
+tan psi = alpha (T_g - T_res), docs/model.md "Resonance"), not against the set point. Added here:
 
 * the heater as actuator: ``advance(valve, p_for_W, heater)`` with the agreed contract
-  (CONTRACT.md: clamped to [0, 1], a non-finite command holds the last one, slew limit
-  ``max_heater_step`` per tick); if ``PlantRunner.advance`` already takes ``heater`` it is used;
+  (clamped to [0, 1], a non-finite command holds the last one, slew limit ``max_heater_step``
+  per tick), applied by ``PlantRunner.advance(..., heater=...)``;
 * RF-off intervals and the restart profile (:mod:`rfgun_ros.planning.restart`); an optional RF
   *permit* (start-up: the supervisor lets the RF start when the gun is ready);
 * a start-up state (the whole circuit at one temperature, valve closed).
@@ -17,7 +18,6 @@ Pure module: no rclpy.
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -105,15 +105,13 @@ class Rig:
         self.case = case
         self.restart = restart or ImmediateRestart()
         self.scenario = scenario or case_scenario(case, noise_K=noise_K, seed=seed)
-        self.plant = PlantRunner(self.scenario, max_valve_step=max_valve_step)
+        self.plant = PlantRunner(self.scenario, max_valve_step=max_valve_step, max_heater_step=max_heater_step)
         self.params = self.plant.params
         self.max_heater_step = float(max_heater_step)
-        self._native_heater = "heater" in inspect.signature(PlantRunner.advance).parameters
         self.heater_rate_limited = 0
         p = self.params
-        self.t_res = p.setpoint_degC              # resonance = nominal set point (eq. (17))
         self.p0 = p.forward_power_W
-        self.llrf = make_llrf("amplitude_loop", p, p.forward_power_W)
+        self.llrf = make_llrf("amplitude_loop", p, self.plant.p_for_W)   # the steady state of the plant
         self.pulses = max(1, int(round(self.scenario.control_period_s * p.rf_repetition_Hz)))
         self.pulse_dt = self.scenario.control_period_s / self.pulses
         self.permitted = case.startup_degC is None   # start-up: RF waits for the controller's permit
@@ -131,6 +129,11 @@ class Rig:
     @property
     def t_s(self) -> float:
         return self.plant.t_s
+
+    @property
+    def t_res(self) -> float:
+        """The cavity's resonance temperature now (degC): the plant's T_res(t), eq. (18)."""
+        return self.plant.resonance_degC()
 
     def rf_off_at(self, t: float) -> bool:
         c = self.case
@@ -164,21 +167,28 @@ class Rig:
         """Sensors at t_k, then the LLRF's pulses of [t_k, t_k+1) (its answer: cavity power)."""
         m = self.plant.measure()
         t_g = self.plant.sim.x[0]
-        pulses = []
+        alpha = self.params.detuning_coeff_per_K
+        pulses, psi = [], []
         for i in range(self.pulses):
-            f = self.field_fraction(m.t_s + i * self.pulse_dt)
+            t = m.t_s + i * self.pulse_dt
+            f = self.field_fraction(t)
             if f <= 0.0:
                 self.llrf.reset(0.0)
                 pulses.append(0.0)
                 continue
             nominal = f * f * self.p0
-            if self.llrf.saturated(t_g, self.t_res, nominal):
+            t_res = self.plant.resonance_degC(t)
+            if self.llrf.saturated(t_g, t_res, nominal):
                 self.saturated_pulses += 1
-            pulses.append(self.llrf.step(self.pulse_dt, t_g, self.t_res, nominal))
+            pulses.append(self.llrf.step(self.pulse_dt, t_g, t_res, nominal))
+            psi.append(math.atan(alpha * (t_g - t_res)))
         self._p_avg = sum(pulses) / len(pulses)
-        tp = self.params.detuning_coeff_per_K * (t_g - self.t_res)
+        tp = alpha * (t_g - self.plant.resonance_degC(m.t_s))
         self.p_cav_W = self._p_avg / (1.0 + tp * tp)
-        return dataclasses.replace(m, p_cav_W=self.p_cav_W)
+        # the LLRF's measured detuning of the tick (as loop.LlrfRunner: mean psi over pulses with RF)
+        d_rad = sum(psi) / len(psi) if psi else math.nan
+        d_K = math.tan(d_rad) / alpha if psi else math.nan
+        return dataclasses.replace(m, p_cav_W=self.p_cav_W, detuning_rad=d_rad, detuning_K=d_K)
 
     def advance(self, valve: float, heater: float) -> None:
         pl = self.plant
@@ -186,21 +196,96 @@ class Rig:
         if self.max_heater_step > 0 and abs(h - pl.heater_applied) > self.max_heater_step:
             h = pl.heater_applied + math.copysign(self.max_heater_step, h - pl.heater_applied)
             self.heater_rate_limited += 1
-        if self._native_heater:   # helper "rf"'s PlantRunner (CONTRACT.md)
-            pl.advance(valve, self._p_avg, heater=h)
-            return
-        # today's PlantRunner takes the heater from the scenario: same steps with the heater given
-        ex = pl.scenario.inputs_at(pl.t_s)
-        v = min(max(float(valve), 0.0), 1.0) if math.isfinite(valve) else pl.valve_applied
-        if pl.max_valve_step > 0 and abs(v - pl.valve_applied) > pl.max_valve_step:
-            v = pl.valve_applied + math.copysign(pl.max_valve_step, v - pl.valve_applied)
-            pl.rate_limited += 1
-        pl.valve_applied, pl.heater_applied, pl.pump_applied = v, h, ex.pump_fraction
-        pl.p_for_W = max(float(self._p_avg), 0.0)
-        u = (ex.setpoint_degC, pl.p_for_W, h, v, ex.cold_water_degC, ex.pump_fraction)
-        hold_v = pl.scenario.llrf_model == "amplitude_loop" and pl.p_for_W > 0
-        pl.sim.step(u, pl.period_s, detune_degC=pl.sim.x[0] if hold_v else None)
-        pl.k += 1
+        pl.advance(valve, self._p_avg, heater=h)
+
+
+class ScenarioRig:
+    """The rig's interface (``status``, ``measure``, ``advance``, ``permit``) on a scenario file with
+    the node graph's cores: :class:`rfgun_ros.loop.PlantRunner` and :class:`rfgun_ros.loop.LlrfRunner`
+    (the RF state machine of :mod:`rfgun_ros.model.rf_state`: interlock delay, field ramp that pauses
+    on unheld pulses, trips on unheld pulses in state ``on``; the resonance T_res(t)). Used by the
+    minimum-time computation so that the limit and the closed loop of ``rfgun results`` see the
+    same RF.
+
+    ``status()`` steps the LLRF over the coming tick (its report is what the tick's measurement
+    carries); ``measure()`` returns that measurement; ``advance`` integrates the plant.
+    ``rf_end_s``: end of the scenario's RF-off window (trip request or operator window; start-up:
+    the time of the permit).
+    """
+
+    def __init__(self, scenario: Scenario, *, max_valve_step: float = DEFAULT_MAX_VALVE_STEP,
+                 max_heater_step: float = DEFAULT_MAX_HEATER_STEP):
+        from rfgun_ros.loop import LlrfRunner
+        self.scenario = scenario
+        self.plant = PlantRunner(scenario, max_valve_step=max_valve_step, max_heater_step=max_heater_step)
+        self.params = self.plant.params
+        self.llrf = LlrfRunner(scenario, self.plant.params)
+        self.startup = scenario.initial_circuit_degC is not None
+        ends = [b for _, b in scenario.rf_off] + [b for a, b in scenario.rf_operator_off if a > 0.0]
+        self.rf_end_s = math.inf if self.startup else (max(ends) if ends else 0.0)
+        self._m: Measurement | None = None
+        self.heater_rate_limited = 0
+
+    @property
+    def t_s(self) -> float:
+        return self.plant.t_s
+
+    @property
+    def t_res(self) -> float:
+        return self.plant.resonance_degC()
+
+    @property
+    def permitted(self) -> bool:
+        return self.llrf.rf.state != "off"
+
+    @property
+    def saturated_pulses(self) -> int:
+        return 0
+
+    def permit(self) -> None:
+        """Start-up: the controller lets the RF start (operator on: the field ramp starts now)."""
+        if self.startup and self.llrf.rf.state == "off":
+            self.llrf.rf.request_on(self.t_s, "permit")
+            self.rf_end_s = self.t_s
+
+    def _tick(self) -> Measurement:
+        if self._m is None:
+            m = self.plant.measure()
+            self._p_avg, _ = self.llrf.tick(m.t_s, m.t_g_true)
+            r = self.llrf.last
+            self._m = dataclasses.replace(m, p_cav_W=r.cavity_power_W, detuning_rad=r.detuning_rad,
+                                          detuning_K=r.detuning_K, rf_state_code=r.rf_state_code,
+                                          field_fraction=r.field_fraction)
+        return self._m
+
+    def status(self) -> RfStatus:
+        r = self._tick()
+        state = {0: "off", 1: "on", 2: "off", 3: "restarting"}[r.rf_state_code]
+        f = r.field_fraction if state != "off" else 0.0
+        return RfStatus(state != "off", f, state)
+
+    def measure(self) -> Measurement:
+        return self._tick()
+
+    def advance(self, valve: float, heater: float) -> None:
+        self._tick()
+        self.plant.advance(valve, self._p_avg, heater)
+        self.heater_rate_limited = self.plant.heater_rate_limited
+        self._m = None
+
+
+def recovery_time_full_s(t_s, t_g, setpoint, t_from_s: float, full, band_K: float = 0.010) -> float:
+    """Time from ``t_from_s`` until ``|T_g - T_g,SP| <= band`` for good *with the RF at full field*
+    (``full``: bool per tick; issue #11's definition); inf if never. ``setpoint``: scalar or array."""
+    t = np.asarray(t_s, float)
+    out = (np.abs(np.asarray(t_g, float) - np.asarray(setpoint, float)) > band_K) | ~np.asarray(full, bool)
+    sel = t >= t_from_s - 1e-9
+    if not np.any(sel) or out[-1]:
+        return math.inf
+    idx = np.nonzero(out & sel)[0]
+    if len(idx) == 0:
+        return max(float(t[np.nonzero(sel)[0][0]] - t_from_s), 0.0)
+    return float(t[idx[-1] + 1] - t_from_s)
 
 
 @dataclass

@@ -203,3 +203,34 @@ def test_ramped_restart_known_to_the_planner_after_a_warm_standby():
     assert runs["ramp"][0] <= 1.25 * lim.min_time_s
     assert runs["ramp"][1] < runs["immediate"][1]
     assert runs["ramp"][2] < runs["immediate"][2]
+
+
+def test_rig_detunes_against_the_resonance_not_the_set_point():
+    # eq. (18) as tan psi = alpha (T_g - T_res): a cavity resonant 20 mK above the set point; the rig
+    # starts in the steady state at the set point, so the LLRF measures -20 mK and holds the field
+    # with P_0 (1 + tan^2 psi), the cavity taking P_0 (eq. (15))
+    from rfgun_ros.scenario import scenario_from_mapping
+    sc = scenario_from_mapping({"name": "res+20", "duration_s": 20, "sensor_noise_std_K": 0.0,
+                                "resonance_drift": [{"type": "constant", "value": 0.02}]}, where="test")
+    rig = Rig(Case("none", 0.0, after_s=20.0), noise_K=0.0, scenario=sc)
+    assert rig.t_res == pytest.approx(T_RES + 0.02)
+    for _ in range(5):
+        m = rig.measure()
+        rig.advance(rig.plant.valve_applied, rig.plant.heater_applied)
+    tp = PARAMS.detuning_coeff_per_K * (m.t_g_true - rig.t_res)
+    assert m.t_g_true == pytest.approx(T_RES, abs=1e-6)
+    assert m.detuning_K == pytest.approx(m.t_g_true - rig.t_res, abs=1e-12)
+    assert m.detuning_rad == pytest.approx(math.atan(tp), abs=1e-12)
+    assert rig._p_avg == pytest.approx(PARAMS.forward_power_W * (1 + tp * tp), rel=1e-6)
+    assert m.p_cav_W == pytest.approx(PARAMS.forward_power_W, rel=1e-6)
+
+
+def test_planner_takes_the_resonance_parameter_not_the_set_point():
+    p = PARAMS.replace(resonance_temperature_degC=T_RES + 0.015)
+    pl = RecoveryPlanner(p)
+    assert pl.t_res == pytest.approx(T_RES + 0.015) and pl.t_res != p.setpoint_degC
+    assert pl.predictor.t_res == pl.t_res and pl.law.t_res == pl.t_res
+    pl.set_resonance(T_RES - 0.01)
+    assert (pl.t_res, pl.predictor.t_res, pl.law.t_res) == (T_RES - 0.01,) * 3
+    with pytest.raises(ConfigError, match="resonance temperature"):
+        pl.set_resonance(float("nan"))
