@@ -9,8 +9,40 @@ import numpy as np
 from rfgun_ros.errors import ConfigError
 
 
+def _recovery_results(args) -> int:
+    import sys
+    import time
+
+    from rfgun_ros.control.results import write_recovery_section
+    from rfgun_ros.planning.supervised import RECOVERY_SCENARIOS, recovery_markdown, run_recovery_table
+
+    names = RECOVERY_SCENARIOS
+    if args.scenario:
+        names = tuple((n, t) for n, t in RECOVERY_SCENARIOS if n in args.scenario)
+        unknown = sorted(set(args.scenario) - {n for n, _ in RECOVERY_SCENARIOS})
+        if unknown:
+            raise ConfigError(f"--scenario {unknown} with --recovery: expected names from "
+                              f"{sorted({n for n, _ in RECOVERY_SCENARIOS})}")
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        print(f"  [{time.perf_counter() - t0:6.0f} s] {msg}", file=sys.stderr, flush=True)
+
+    rows = run_recovery_table(names, progress=progress)
+    table = recovery_markdown(rows)
+    print(table)
+    if not args.no_write:
+        from rfgun_ros.planning.supervised import recovery_doc
+        write_recovery_section(Path(args.output), recovery_doc(table, time.perf_counter() - t0))
+        print(f"wrote the recovery section of {args.output}")
+    return 0
+
+
 def _results(args) -> int:
     from rfgun_ros.control.results import CONTROLLERS, SCENARIOS, run_results, write_results
+
+    if args.recovery:
+        return _recovery_results(args)
 
     scen = tuple(args.scenario) if args.scenario else SCENARIOS
     bad = [c for c in (args.controller or []) if c not in CONTROLLERS]
@@ -54,6 +86,11 @@ def register(subparsers) -> None:
     p.add_argument("--pid-config", default=None, help="PID tuning file (default config/pid.yaml)")
     p.add_argument("-o", "--output", default="docs/results.md", help="Markdown file to write")
     p.add_argument("--img-dir", default="docs/img", help="directory for the PNG plots")
+    p.add_argument("--recovery", action="store_true",
+                   help="issue #11: RF trips, RF off 8 h, start-up, resonance drift (with and without the "
+                        "resonance tracker), set point steps, with the supervisor (recovery planner) against "
+                        "the computed minimum; replaces only that section of the output file (about 1 h)")
+    p.add_argument("--no-write", action="store_true", help="with --recovery: print the table only")
     p.set_defaults(func=_results)
     e = subparsers.add_parser("export-model", help="export the MPC's discrete model and tuning to an .npz")
     e.add_argument("-o", "--output", required=True, help="output file FILE.npz")

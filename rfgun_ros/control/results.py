@@ -206,6 +206,36 @@ def plot_file_name(scenario: str) -> str:
     return "results_" + (re.sub(r"[^A-Za-z0-9._-]", "_", scenario).strip(".") or "unnamed") + ".png"
 
 
+#: markers of the issue #11 section of docs/results.md (``rfgun results --recovery``); a run of the
+#: operation table keeps the section, a recovery run replaces only it
+RECOVERY_BEGIN = "<!-- begin: rfgun results --recovery -->"
+RECOVERY_END = "<!-- end: rfgun results --recovery -->"
+
+
+def recovery_section(md_path: Path) -> str:
+    """The marked recovery section of ``md_path`` (with its markers), or '' if absent."""
+    try:
+        text = Path(md_path).read_text(encoding="utf-8")
+    except OSError:
+        return ""
+    i, j = text.find(RECOVERY_BEGIN), text.find(RECOVERY_END)
+    return text[i:j + len(RECOVERY_END)] if 0 <= i < j else ""
+
+
+def write_recovery_section(md_path: Path, body: str) -> None:
+    """Replace (or append) the marked recovery section of ``md_path`` by ``body``."""
+    block = f"{RECOVERY_BEGIN}\n{body.rstrip()}\n{RECOVERY_END}"
+    md_path = Path(md_path)
+    try:
+        text = md_path.read_text(encoding="utf-8")
+    except OSError:
+        text = "# Closed-loop results\n"
+    old = recovery_section(md_path)
+    text = text.replace(old, block) if old else text.rstrip() + "\n\n" + block + "\n"
+    md_path.parent.mkdir(parents=True, exist_ok=True)
+    md_path.write_text(text, encoding="utf-8")
+
+
 def write_results(results: list[RunResult], md_path: Path, img_dir: Path, command: str) -> None:
     img_dir.mkdir(parents=True, exist_ok=True)
     scen = list(dict.fromkeys(r.scenario for r in results))
@@ -227,6 +257,9 @@ def write_results(results: list[RunResult], md_path: Path, img_dir: Path, comman
         "",
     ]
     parts += goal_check(results) + [""]
+    kept = recovery_section(md_path)
+    if kept:
+        parts += [kept, ""]
     rf = [rf_heating_rate_mK_s(load_scenario(r.source or r.scenario)) for r in results if r.scenario == "rf_step"][:1]
     parts += [LIMITS.format(rate=rf[0] if rf else float("nan")), ""]
     for s in scen:

@@ -180,10 +180,12 @@ def scenario_row(run: SupervisedRun, limit=None) -> dict:
     sc, lg = run.scenario, run.log
     t_from = _t_from_s(sc)
     full = (lg.rf_state_code == STATE_CODES[ON]) & (lg.field_fraction >= 1.0)
-    sp = run.setpoint
+    sp = run.setpoint      # what the controller held: the ramped set point (or the tracker's)
+    # the set point asked for: the scenario's profile (a step: the new set point), or the tracker's
+    target = sp if run.tracker else np.array([sc.setpoint.value(t) for t in lg.t_s])
     from rfgun_ros.planning.rig import recovery_time_full_s
     if math.isfinite(t_from):
-        tr = recovery_time_full_s(lg.t_s, lg.t_g_true, sp, t_from, full)
+        tr = recovery_time_full_s(lg.t_s, lg.t_g_true, target, t_from, full)
         after = lg.t_s >= t_from
     else:
         tr = math.nan     # nothing to recover from
@@ -210,7 +212,9 @@ def run_recovery_table(names=RECOVERY_SCENARIOS, *, progress=None) -> list[dict]
         sc = load_scenario(name)
         if progress:
             progress(f"{sc.name}{' + tracker' if trk else ''}: closed loop ({sc.duration_s / 3600:.1f} h) ...")
-        run = run_supervised(sc, tracker=trk)
+        step = max(1, int(3600 / sc.control_period_s))
+        run = run_supervised(sc, tracker=trk, progress=(lambda k, n: progress(f"  {sc.name}: {k}/{n} ticks")
+                                                        if progress and k % step < 600 and k > 1 else None))
         if sc.name not in limits:
             case = _case_of(sc)
             if case is not None and progress:
@@ -241,3 +245,39 @@ def recovery_markdown(rows: list[dict]) -> str:
                      f"{_f(r['limit_s'], '.0f')} | {_f(r['ratio'], '.3f')} | {r['peak_mK']:.1f} | "
                      f"{_f(r['rms_psi_deg'], '.2f')} |")
     return "\n".join(lines)
+
+
+def recovery_doc(table: str, wall_s: float) -> str:
+    """The docs/results.md section around the table (definitions, the command)."""
+    return f"""## RF trips, restarts, standby, start-up, resonance drift, set point steps (issue #11)
+
+Produced by `rfgun results --recovery` (in-process, {wall_s / 60:.0f} min on the shared 2-core machine;
+progress on stderr): each scenario file of config/scenarios/ through `rfgun_ros.loop.run_closed_loop`
+(the lockstep order of the node graph: the plant, the LLRF with the RF state machine of
+config/rf_interlock.yaml -- interlock delay 10 s, field ramp 30 s that pauses on unheld pulses, a trip
+after 10 unheld pulses at full field -- and the supervisor's set point ramp) with the supervisor's
+controller `RecoveryPlanner` (rfgun_ros/planning/, docs/recovery.md: the `offset_free_ff` MPC in
+operation, the nonlinear planner with the heater in standby/recovery/start-up), 1 mK sensor noise,
+the scenario's seed. The computed minimum is `rfgun_ros.planning.limits.LimitProblem` on the *same*
+scenario (plant, RF state machine, resonance) without noise, with an oracle that knows the state and
+the restart profile (docs/recovery.md, "The minimum time").
+
+* back inside +-10 mK and stayed: the true T_g is inside +-10 mK of the set point with the RF at full
+  field from the recovery time to the end of the run (drift, steps: over the whole run after the step);
+* second trips: trips of the RF interlock beyond the scenario's trip requests (field not held for 10
+  pulses at full field: caused by the controller);
+* recovery time: from the end of the RF-off window (start-up: from t = 0; set point step: from the
+  step) until |T_g - T_g,SP| <= 10 mK for good with the RF at full field; ratio = recovery / minimum
+  (goal <= 1.25);
+* peak: largest |T_g - T_g,SP| after the RF-off end (drift: over the run; set point step: against the
+  ramped set point the controller holds, after the step), mK; the recovery time of a step counts
+  against the new set point;
+* RMS detuning angle: of the LLRF's measured psi over the ticks with RF (`/rfgun/llrf/detuning`).
+
+The resonance tracker (`rfgun_ros.supervision.resonance.ResonanceTracker`, time constant 600 s, bound
++-50 mK, rate 1e-5 K/s; gains from the model in its module doc) moves the set point to the resonance from
+the measured detuning; it is frozen outside operation. The set point steps run without it (it would
+undo a deliberate detuning).
+
+{table}
+"""
