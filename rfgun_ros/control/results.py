@@ -9,6 +9,7 @@ Fig. 16 (T_g - T_g,SP in mK over time, all controllers). Pure module: no rclpy.
 from __future__ import annotations
 
 import logging
+import math
 import re
 import time
 from dataclasses import dataclass
@@ -236,6 +237,45 @@ def write_recovery_section(md_path: Path, body: str) -> None:
     md_path.write_text(text, encoding="utf-8")
 
 
+def previous_figures(md_path: Path) -> dict[tuple[str, str], tuple[float, float]]:
+    """(scenario, controller) -> (RMS mK, peak mK) of the operation table ``md_path`` holds now."""
+    try:
+        text = Path(md_path).read_text(encoding="utf-8")
+    except OSError:
+        return {}
+    out = {}
+    for line in text.splitlines():
+        if line.startswith("## "):
+            break              # the operation table comes before the first section
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 8 and cells[1] in CONTROLLERS:
+            try:
+                out[(cells[0], cells[1])] = (float(cells[2]), float(cells[3]))
+            except ValueError:
+                continue
+    return out
+
+
+def comparison_table(results: list[RunResult], previous: dict, tolerance: float = 0.10) -> list[str]:
+    """Side by side with the previous figures: RMS and peak, ratio now / before, within ``tolerance``."""
+    lines = ["| scenario | controller | RMS mK before | RMS mK now | ratio | peak mK before | peak mK now | ratio |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    n = ok = 0
+    for r in results:
+        key = (r.scenario, r.controller)
+        if key not in previous:
+            continue
+        rms0, pk0 = previous[key]
+        q = r.quality
+        a, b = q.rms_mK / rms0 if rms0 > 0 else math.inf, q.peak_mK / pk0 if pk0 > 0 else math.inf
+        n += 1
+        ok += abs(a - 1.0) <= tolerance and abs(b - 1.0) <= tolerance
+        lines.append(f"| {r.scenario} | {r.controller} | {rms0:.3f} | {q.rms_mK:.3f} | {a:.3f} | {pk0:.2f} | "
+                     f"{q.peak_mK:.2f} | {b:.3f} |")
+    lines += ["", f"**RMS and peak within {tolerance:.0%} of the previous figures in {ok} of {n} runs.**"]
+    return lines if n else []
+
+
 def write_results(results: list[RunResult], md_path: Path, img_dir: Path, command: str) -> None:
     img_dir.mkdir(parents=True, exist_ok=True)
     scen = list(dict.fromkeys(r.scenario for r in results))
@@ -257,6 +297,12 @@ def write_results(results: list[RunResult], md_path: Path, img_dir: Path, comman
         "",
     ]
     parts += goal_check(results) + [""]
+    cmp = comparison_table(results, previous_figures(md_path))
+    if cmp:
+        parts += ["## Against the previous figures", "",
+                  "RMS and peak of this run against the table this file held before it (issue #11: the five",
+                  "operation scenarios keep their figures within 10 % with the supervisor's set point ramp, the",
+                  "heater as an actuator and the resonance parameter in the loop).", ""] + cmp + [""]
     kept = recovery_section(md_path)
     if kept:
         parts += [kept, ""]
