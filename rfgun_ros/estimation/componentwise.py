@@ -211,8 +211,11 @@ def fit_detuning(datasets: Sequence[Dataset], start: PlantParams) -> FitResult:
         raise BagError("fit_detuning: no data set has the cavity power (joint 'cavity_power' of the "
                        "forward-power topic, W)")
     # the recorded variance only (noise-free data: 0), not the DEFAULT_SIGMA_K of the weights
-    x = np.concatenate([(d["t_g"] - d["setpoint"]) ** 2 - float(d.variance.get("t_g", 0.0) or 0.0) for d in sets])
-    y = np.concatenate([d["forward_power"] / d["cavity_power"] - 1.0 for d in sets])
+    # only the samples with RF (a trip or an RF-off interval has no power ratio: 0/0)
+    rf = [np.isfinite(d["cavity_power"]) & (d["cavity_power"] > 0.0) for d in sets]
+    x = np.concatenate([((d["t_g"] - d["setpoint"]) ** 2 - float(d.variance.get("t_g", 0.0) or 0.0))[r]
+                        for d, r in zip(sets, rf)])
+    y = np.concatenate([(d["forward_power"] / np.where(r, d["cavity_power"], 1.0) - 1.0)[r] for d, r in zip(sets, rf)])
     syy = float(y @ y)
     if syy <= 0.0 or x.size < 10:
         raise SolverError("fit_detuning: the forward and cavity powers are equal throughout (T_g never left "

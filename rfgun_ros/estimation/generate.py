@@ -64,12 +64,19 @@ class GenerationSpec:
     move_amplitude: float = 0.0002
     trips: int = 0
     mismatch: tuple[tuple[str, float], ...] = tuple(sorted(TRUE_MISMATCH.items()))
+    #: real RF trips (start_s, length_s): scenario trip requests with the RF state machine
+    #: (interlock delay, field ramp); the gun falls to the cold branch and the supervisor's
+    #: recovery planner (on the true parameters) brings it back with heater and valve
+    real_trips: tuple[tuple[float, float], ...] = ()
 
 
 # seeds chosen among those whose run stays within +-20 mK: most closed-loop runs of a few hours
 # leave the set point for the cold branch (see docs/identification.md, "data generation")
 IDENT_SPEC = GenerationSpec("ident", 3 * 3600.0, seed=5)
 VALIDATION_SPEC = GenerationSpec("validation", 2 * 3600.0, seed=14)
+#: the identification set of IDENT_SPEC with two real trips and restarts (issue #11; same length,
+#: same seed and inputs until the first trip): a 10 s trip at 1 h and a 90 s trip at 2 h
+IDENT_TRIPS_SPEC = GenerationSpec("ident_trips", 3 * 3600.0, seed=5, real_trips=((3600.0, 10.0), (7200.0, 90.0)))
 
 
 def true_params(spec: GenerationSpec, nominal: PlantParams | None = None) -> PlantParams:
@@ -111,6 +118,7 @@ def _scenario(spec: GenerationSpec) -> Scenario:
     for i in range(spec.trips):
         a = float(round((i + 1) * dur / (spec.trips + 1) + rng.uniform(-300, 300))) + 0.5
         trips.append([a, a + 0.1])
+    trips += [[float(a), float(a) + float(length)] for a, length in spec.real_trips]
     doc = {
         "format": "rfgun_ros/scenario/1", "name": f"identification-{spec.name}",
         "description": f"FLASH-like identification data set {spec.name} (rfgun_ros.estimation.generate)",
@@ -144,22 +152,54 @@ class TestMoveController:
         return min(max(self.pid.update(m) + float(self.moves[k]), 0.0), 1.0)
 
 
+class TripTestController:
+    """:class:`TestMoveController` in operation; the supervisor's recovery planner (valve and
+    heater, on the true parameters) while the RF is off and until it hands back after a real
+    trip (the PI then restarts bumplessly from the applied valve). The heater follows the
+    scenario's steps in operation."""
+
+    def __init__(self, spec: GenerationSpec, sc: Scenario):
+        from rfgun_ros.planning.planner import OPERATION, RecoveryPlanner
+        from rfgun_ros.planning.restart import RampRestart
+        from rfgun_ros.planning.supervised import rf_status
+        self._op, self._rf_status = OPERATION, rf_status
+        self.sc = sc
+        self.test = TestMoveController(spec)
+        self.planner = RecoveryPlanner(sc.true_params(), restart=RampRestart(0.0, sc.rf_interlock.ramp_s))
+        self._was_op = True
+
+    def reset(self, valve: float) -> None:
+        self.test.reset(valve)
+        self.planner.reset(valve, self.sc.inputs_at(0.0).heater_fraction)
+        self._was_op = True
+
+    def update(self, m: Measurement) -> tuple[float, float]:
+        v_pl, h_pl = self.planner.update(m, self._rf_status(m))
+        if self.planner.mode != self._op:
+            self._was_op = False
+            return v_pl, h_pl
+        if not self._was_op:                 # hand-back: the PI starts from the applied valve
+            self.test.reset(m.valve_applied)
+            self._was_op = True
+        return self.test.update(m), self.sc.inputs_at(m.t_s).heater_fraction
+
+
 def generate(spec: GenerationSpec, progress: Callable[[int, int], None] | None = None) -> tuple[Dataset, np.ndarray]:
     """Run the closed loop for ``spec``; returns the data set and the valve commands (N,)."""
     sc = _scenario(spec)
-    ctrl = TestMoveController(spec)
+    ctrl = TripTestController(spec, sc) if spec.real_trips else TestMoveController(spec)
     logd = run_closed_loop(sc, ctrl, progress=progress)
     ms = logd.measurements
     sig = {name: np.array([getattr(m, name) for m in ms]) for name in ("t_g", "t_1", "t_2", "t_3", "t_4", "t_cw")}
     sig["setpoint"] = logd.setpoint.copy()
     sig["valve"] = logd.valve.copy()                       # applied over [t_k, t_k+1)
-    sig["heater"] = np.array([sc.inputs_at(m.t_s).heater_fraction for m in ms])
+    sig["heater"] = logd.heater.copy()                     # applied over [t_k, t_k+1) (scenario or commanded)
     sig["pump"] = np.array([sc.inputs_at(m.t_s).pump_fraction for m in ms])
     sig["forward_power"] = logd.p_for_W.copy()             # average over [t_k, t_k+1)
     # the LLRF probe: cavity power in forward-power units, P_for / (1 + tan^2 psi(T_g(t_k)))
     # (eqs. (15), (18), (19)); the plant dissipates R_L/R_sh times this while not saturated
     tp = true_params(spec)
-    tan = tp.detuning_coeff_per_K * (logd.t_g_true - logd.setpoint)
+    tan = tp.detuning_coeff_per_K * (logd.t_g_true - logd.t_res)     # against the cavity's resonance
     sig["cavity_power"] = logd.p_for_W / (1.0 + tan * tan)
     var = {s: spec.noise_std_K ** 2 for s in ("t_g", "t_1", "t_2", "t_3", "t_4", "t_cw")}
     ds = Dataset(logd.t_s.copy(), sig, var, logd.t_g_true.copy(), f"generated:{spec.name}")
@@ -178,11 +218,13 @@ def main(argv: list[str] | None = None) -> int:
     from pathlib import Path
     ap = argparse.ArgumentParser(description=main.__doc__)
     ap.add_argument("out_dir", nargs="?", default="bags")
+    ap.add_argument("--with-trips", action="store_true",
+                    help="also write ident_trips.mcap: the identification set with two real RF trips and restarts")
     args = ap.parse_args(argv)
     out = Path(args.out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        for spec in (IDENT_SPEC, VALIDATION_SPEC):
+        for spec in (IDENT_SPEC, VALIDATION_SPEC) + ((IDENT_TRIPS_SPEC,) if args.with_trips else ()):
             n = write_dataset_bag(spec, out / f"{spec.name}.mcap")
             print(f"{out / (spec.name + '.mcap')}: {n} messages, {spec.duration_s / 3600:.1f} h, seed {spec.seed}")
     except (BagError, OSError) as exc:
