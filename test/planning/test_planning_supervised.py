@@ -1,0 +1,69 @@
+"""The supervisor's controller on scenario files (rfgun_ros.planning.supervised): RF status from the
+LLRF's report, the resonance tracker in the closed loop (first-order removal of an unknown
+resonance offset), the recovery-time definition, the results section of docs/results.md."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rfgun_ros.control.results import RECOVERY_BEGIN, RECOVERY_END, recovery_section, write_recovery_section
+from rfgun_ros.loop import Measurement
+from rfgun_ros.planning.planner import OPERATION
+from rfgun_ros.planning.rig import recovery_time_full_s
+from rfgun_ros.planning.supervised import rf_status, run_supervised
+from rfgun_ros.scenario import scenario_from_mapping
+
+
+def _m(code, f, p_for=30000.0):
+    return Measurement(0.0, 61.35, 57.0, 57.0, 57.0, 57.0, 40.0, 61.35, 0.4, 0.1, 1.0, p_for, 61.35,
+                       rf_state_code=code, field_fraction=f)
+
+
+def test_rf_status_from_the_llrf_report():
+    assert rf_status(_m(1, 1.0)) == rf_status(_m(1, 1.0)) and rf_status(_m(1, 1.0)).on
+    off, tripped, ramp = rf_status(_m(0, 0.0)), rf_status(_m(2, 0.0)), rf_status(_m(3, 0.4))
+    assert (off.on, off.state) == (False, "off")
+    assert (tripped.on, tripped.state) == (False, "off")        # the RF-off interval lasts through the delay
+    assert (ramp.on, ramp.field_fraction, ramp.state) == (True, 0.4, "restarting")
+    assert rf_status(_m(-1, math.nan, p_for=0.0)).on is False   # no report: from the forward power
+
+
+def test_recovery_time_needs_the_full_field():
+    t = np.arange(10.0)
+    tg = np.full(10, 61.35)
+    full = np.array([0, 0, 0, 1, 1, 1, 1, 1, 1, 1], bool)
+    assert recovery_time_full_s(t, tg, 61.35, 1.0, full) == 2.0       # inside the band, but field at 3 s
+    tg[6] = 61.365
+    assert recovery_time_full_s(t, tg, 61.35, 1.0, full) == 6.0
+    tg[-1] = 61.37
+    assert recovery_time_full_s(t, tg, 61.35, 1.0, full) == math.inf
+
+
+def test_tracker_removes_an_unknown_resonance_offset_in_the_closed_loop():
+    # the cavity is resonant 10 mK above the set point, unknown to the controllers; with the tracker
+    # (tau 600 s) the set point follows the resonance as a first-order lag: after 1200 s the offset
+    # is 10 mK (1 - e^-2) = 8.6 mK, up to the inner loop's settling (the MPC follows within a minute)
+    sc = scenario_from_mapping({"name": "res+10", "duration_s": 1500, "seed": 3, "sensor_noise_std_K": 0.001,
+                                "resonance_drift": [{"type": "constant", "value": 0.010}]}, where="test")
+    run = run_supervised(sc, tracker=True)
+    assert set(run.modes) == {OPERATION} and run.trips == 0
+    off = run.setpoint - 61.35
+    assert off[1199] == pytest.approx(0.010 * (1 - math.exp(-1200 / 600)), abs=0.0010)
+    assert off[-1] == pytest.approx(0.010 * (1 - math.exp(-1500 / 600)), abs=0.0010)
+    assert np.all(np.diff(off) <= 1e-5 + 1e-12)                     # the rate limit holds
+    # the measured detuning shrinks with it (T_g - T_res: -10 mK at the start)
+    d = np.tan(run.log.detuning_rad) / -26.0
+    assert abs(np.mean(d[-60:])) < 0.3 * abs(np.mean(d[:60]))
+
+
+def test_results_file_keeps_and_replaces_only_the_recovery_section(tmp_path):
+    md = tmp_path / "results.md"
+    md.write_text("# Closed-loop results\n\n| a | b |\n", encoding="utf-8")
+    write_recovery_section(md, "## RF trips\n\nfirst")
+    write_recovery_section(md, "## RF trips\n\nsecond")
+    text = md.read_text(encoding="utf-8")
+    assert text.count(RECOVERY_BEGIN) == 1 and text.count(RECOVERY_END) == 1
+    assert "second" in text and "first" not in text and text.startswith("# Closed-loop results")
+    assert recovery_section(md).startswith(RECOVERY_BEGIN) and "second" in recovery_section(md)
