@@ -158,7 +158,12 @@ LIMITS = """## How the best MPC gets there, and what limits it (read with the ta
   (1.2 mK) is its start-up transient (t < 15 s, started on one reading as in the paper). Given the
   same start-up averaging it would peak at 0.14 mK (RMS 0.05 mK, `bench/bench_robustness.py`), and the best MPC's 0.45 mK would
   be 3x it: the goal's "half of the paper's peak" holds in `noise` only against the paper's
-  start-up. In every scenario with a disturbance the `paper` variant leaves an offset of 14-40 mK.
+  start-up. In every scenario with a disturbance the `paper` variant leaves an offset of 14-40 mK;
+  since the RF interlock trips when the field cannot be held for 10 pulses (issue #11, RF state
+  machine: |T_g - T_res| > 38.5 mK at full field) an offset beyond that trips the RF and the gun
+  falls to the cold branch of eq. (19) (cw_step, rf_step, mismatch: peaks of 5.9 K; before the
+  interlock existed these runs peaked at 38-45 mK). The `paper` variant has no heater and no
+  recovery; the supervisor (docs/recovery.md) is what brings a gun back from there.
 - **PID baseline**: config/pid.yaml (grid search, noise RMS <= 1 mK). It moves the valve ~14x as
   much as the best MPC (last column of the goal check). Its valve travel is not unrealistic for
   a valve with T_v = 3 s (~1 % of stroke per second), so the table keeps it. At the MPC's valve
