@@ -79,3 +79,16 @@ def test_detuning_regression_exact_and_covering():
         hits += r.ci95_low[0] <= -28.6 <= r.ci95_high[0]
         assert r.sd_log[0] * Z95 < 0.05
     assert hits >= 16
+
+
+def test_detuning_regression_skips_rf_off_samples():
+    # an RF trip in the data: no forward and no cavity power (0/0) and a gun far off the set point;
+    # those samples carry no power ratio and must not enter the regression (exact alpha without noise)
+    d = _detuning_set(-28.6, 0.0, 0)
+    off = slice(1000, 1400)
+    d["cavity_power"][off] = 0.0
+    d["forward_power"][off] = 0.0
+    d["t_g"][off] = 58.0
+    r = C.fit_detuning([d], NOM)
+    assert r.value[0] == pytest.approx(-28.6, rel=1e-12)
+    assert r.n_residuals == 4000 - 400
