@@ -33,7 +33,7 @@ def _recovery_results(args) -> int:
     print(table)
     if not args.no_write:
         from rfgun_ros.planning.supervised import recovery_doc
-        write_recovery_section(Path(args.output), recovery_doc(table, time.perf_counter() - t0))
+        write_recovery_section(Path(args.output), recovery_doc(table, time.perf_counter() - t0, rows))
         print(f"wrote the recovery section of {args.output}")
     return 0
 

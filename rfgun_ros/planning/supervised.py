@@ -247,11 +247,36 @@ def recovery_markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def recovery_doc(table: str, wall_s: float) -> str:
-    """The docs/results.md section around the table (definitions, the command)."""
+def goal_lines(rows: list[dict]) -> list[str]:
+    """The issue's goals computed from the rows."""
+    out = []
+    rec = [r for r in rows if math.isfinite(r["limit_s"])]
+    ok = [r for r in rec if r["back"] and r["second_trips"] == 0 and r["ratio"] <= 1.25]
+    if rec:
+        bad = ", ".join(f"{r['scenario']} (ratio {r['ratio']:.2f}, second trips {r['second_trips']})"
+                        for r in rec if r not in ok)
+        out.append(f"- RF loss rows back for good, no second trip, within 1.25x of the computed minimum: "
+                   f"**{len(ok)} of {len(rec)}**" + (f"; not met: {bad}" if bad else ""))
+    drift = {r["tracker"]: r for r in rows if r["scenario"].startswith("resonance_drift")}
+    if True in drift:
+        t = drift[True]
+        fixed = f" against {drift[False]['rms_psi_deg']:.1f} deg with the fixed set point" if False in drift else ""
+        out.append(f"- Resonance drift with the tracker: RMS detuning angle {t['rms_psi_deg']:.2f} deg "
+                   f"({'ok' if t['rms_psi_deg'] <= 2.0 else 'NOT met'}, goal <= 2 deg){fixed}")
+    steps = [r for r in rows if r["scenario"].startswith("setpoint_step")]
+    if steps:
+        good = [r for r in steps if r["back"] and r["second_trips"] == 0]
+        out.append(f"- Set point steps back inside +-10 mK of the new set point, no trip: **{len(good)} of {len(steps)}**")
+    return out
+
+
+def recovery_doc(table: str, wall_s: float, rows: list[dict] | None = None, how: str = "") -> str:
+    """The docs/results.md section around the table (definitions, the command, the goals)."""
+    goals = "\n".join(["", "Goals (computed from the table):", ""] + goal_lines(rows)) + "\n" if rows else ""
+    how = how or f"{wall_s / 60:.0f} min on the shared 2-core machine"
     return f"""## RF trips, restarts, standby, start-up, resonance drift, set point steps (issue #11)
 
-Produced by `rfgun results --recovery` (in-process, {wall_s / 60:.0f} min on the shared 2-core machine;
+Produced by `rfgun results --recovery` (in-process, {how};
 progress on stderr): each scenario file of config/scenarios/ through `rfgun_ros.loop.run_closed_loop`
 (the lockstep order of the node graph: the plant, the LLRF with the RF state machine of
 config/rf_interlock.yaml -- interlock delay 10 s, field ramp 30 s that pauses on unheld pulses, a trip
@@ -280,4 +305,4 @@ the measured detuning; it is frozen outside operation. The set point steps run w
 undo a deliberate detuning).
 
 {table}
-"""
+{goals}"""
