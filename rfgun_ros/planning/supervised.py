@@ -82,6 +82,10 @@ class SupervisedController:
             sp = self.tracker.update(m.detuning_K, self.period_s, rf_full=rf.on and rf.field_fraction >= 1.0,
                                      hold=hold)
             m = dataclasses.replace(m, setpoint=sp)
+            # the tracker's set point is the supervisor's estimate of the resonance: the planner's
+            # capture range, standby target and landing follow it (else a drift beyond 25 mK from the
+            # model's T_res would send a well-held gun into 'recovery' towards the old resonance)
+            self.planner.set_resonance(sp)
         out = self.planner.update(m, rf)
         self.setpoints.append(m.setpoint)
         self.modes.append(self.planner.mode)
