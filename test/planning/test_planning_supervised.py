@@ -67,3 +67,18 @@ def test_results_file_keeps_and_replaces_only_the_recovery_section(tmp_path):
     assert text.count(RECOVERY_BEGIN) == 1 and text.count(RECOVERY_END) == 1
     assert "second" in text and "first" not in text and text.startswith("# Closed-loop results")
     assert recovery_section(md).startswith(RECOVERY_BEGIN) and "second" in recovery_section(md)
+
+
+def test_with_the_tracker_the_planner_resonance_follows_the_tracker_set_point():
+    # else a drift beyond 25 mK from the model's T_res sends a held gun into recovery (measured)
+    import dataclasses
+    from rfgun_ros.planning.supervised import make_supervised
+    sc = scenario_from_mapping({"name": "s", "duration_s": 10, "sensor_noise_std_K": 0.0}, where="test")
+    ctl = make_supervised(sc, tracker=True)
+    ctl.reset(0.4, 0.1)
+    ctl.tracker.reset(offset_K=0.03)
+    m = dataclasses.replace(_m(1, 1.0), detuning_K=-0.001, t_g=61.38, t_g_true=61.38)
+    ctl.update(m)
+    assert ctl.planner.t_res == ctl.tracker.setpoint_degC
+    assert ctl.planner.t_res == pytest.approx(61.38, abs=1e-5)
+    assert ctl.setpoints[-1] == ctl.tracker.setpoint_degC
