@@ -79,7 +79,8 @@ def main() -> None:
         print(_line(f"planner, operation ({clock})", st[op_mask]))
         print(_line(f"linear MPC step, same run ({clock})", mpc))
     for clock, st, mpc in (("wall", wall, mpc_wall), ("CPU", cpu, mpc_cpu)):
-        print(f"{clock:4s}: operation p50 planner / p50 MPC = {np.percentile(st[op_mask], 50) / np.percentile(mpc, 50):.2f}; "
+        ratio = np.percentile(st[op_mask], 50) / np.percentile(mpc, 50)
+        print(f"{clock:4s}: operation p50 planner / p50 MPC = {ratio:.2f}; "
               f"recovery p99 / MPC p99 = {np.percentile(st[rec_mask], 99) / np.percentile(mpc, 99):.0f}")
 
 

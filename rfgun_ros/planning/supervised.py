@@ -245,7 +245,8 @@ def recovery_markdown(rows: list[dict]) -> str:
     for r in rows:
         name = r["scenario"] + (" + resonance tracker" if r["tracker"] else
                                 (" (fixed set point)" if r["scenario"].startswith("resonance") else ""))
-        lines.append(f"| {name} | {'yes' if r['back'] else 'NO'} | {r['second_trips']} | {_f(r['recovery_s'], '.0f')} | "
+        lines.append(f"| {name} | {'yes' if r['back'] else 'NO'} | {r['second_trips']} | "
+                     f"{_f(r['recovery_s'], '.0f')} | "
                      f"{_f(r['limit_s'], '.0f')} | {_f(r['ratio'], '.3f')} | {r['peak_mK']:.1f} | "
                      f"{_f(r['rms_psi_deg'], '.2f')} |")
     return "\n".join(lines)
@@ -270,7 +271,8 @@ def goal_lines(rows: list[dict]) -> list[str]:
     steps = [r for r in rows if r["scenario"].startswith("setpoint_step")]
     if steps:
         good = [r for r in steps if r["back"] and r["second_trips"] == 0]
-        out.append(f"- Set point steps back inside +-10 mK of the new set point, no trip: **{len(good)} of {len(steps)}**")
+        out.append("- Set point steps back inside +-10 mK of the new set point, no trip: "
+                   f"**{len(good)} of {len(steps)}**")
     return out
 
 

@@ -25,8 +25,8 @@ Gains from the model (defaults of :class:`TrackerConfig`, values in docs/results
 * ``time_constant_s`` = 600 s -- time-scale separation. The inner loop is the MPC on the gun and
   its cooling circuit: the gun's own time constant C_g / k_cg is 13 s (96 kJ/K against
   7.5 kW/K, eq. (6)), the valve lag 3 s, and the MPC settles a disturbance or follows the
-  supervisor's set point ramp (1 mK/s) within about a minute. An outer loop ten times slower than ~60 s sees the inner loop as a unit gain
-  (d = T_g,SP - T_res) and does not interact with it; the lag on a drift of r = 30 mK / 12 h
+  supervisor's set point ramp (1 mK/s) within about a minute. An outer loop ten times slower
+  than ~60 s sees the inner loop as a unit gain (d = T_g,SP - T_res) and does not interact with it; the lag on a drift of r = 30 mK / 12 h
   (6.9e-7 K/s, scenario ``resonance_drift_12h``) is r tau = 0.4 mK (psi = 0.6 deg). Faster
   tracking would buy nothing against such drifts and would feed the inner loop's transients
   (a few mK after a cold-water step, seconds long) into the set point.
