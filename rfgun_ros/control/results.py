@@ -9,6 +9,7 @@ Fig. 16 (T_g - T_g,SP in mK over time, all controllers). Pure module: no rclpy.
 from __future__ import annotations
 
 import logging
+import math
 import re
 import time
 from dataclasses import dataclass
@@ -157,7 +158,12 @@ LIMITS = """## How the best MPC gets there, and what limits it (read with the ta
   (1.2 mK) is its start-up transient (t < 15 s, started on one reading as in the paper). Given the
   same start-up averaging it would peak at 0.14 mK (RMS 0.05 mK, `bench/bench_robustness.py`), and the best MPC's 0.45 mK would
   be 3x it: the goal's "half of the paper's peak" holds in `noise` only against the paper's
-  start-up. In every scenario with a disturbance the `paper` variant leaves an offset of 14-40 mK.
+  start-up. In every scenario with a disturbance the `paper` variant leaves an offset of 14-40 mK;
+  since the RF interlock trips when the field cannot be held for 10 pulses (issue #11, RF state
+  machine: |T_g - T_res| > 38.5 mK at full field) an offset beyond that trips the RF and the gun
+  falls to the cold branch of eq. (19) (cw_step, rf_step, mismatch: peaks of 5.9 K; before the
+  interlock existed these runs peaked at 38-45 mK). The `paper` variant has no heater and no
+  recovery; the supervisor (docs/recovery.md) is what brings a gun back from there.
 - **PID baseline**: config/pid.yaml (grid search, noise RMS <= 1 mK). It moves the valve ~14x as
   much as the best MPC (last column of the goal check). Its valve travel is not unrealistic for
   a valve with T_v = 3 s (~1 % of stroke per second), so the table keeps it. At the MPC's valve
@@ -206,6 +212,75 @@ def plot_file_name(scenario: str) -> str:
     return "results_" + (re.sub(r"[^A-Za-z0-9._-]", "_", scenario).strip(".") or "unnamed") + ".png"
 
 
+#: markers of the issue #11 section of docs/results.md (``rfgun results --recovery``); a run of the
+#: operation table keeps the section, a recovery run replaces only it
+RECOVERY_BEGIN = "<!-- begin: rfgun results --recovery -->"
+RECOVERY_END = "<!-- end: rfgun results --recovery -->"
+
+
+def recovery_section(md_path: Path) -> str:
+    """The marked recovery section of ``md_path`` (with its markers), or '' if absent."""
+    try:
+        text = Path(md_path).read_text(encoding="utf-8")
+    except OSError:
+        return ""
+    i, j = text.find(RECOVERY_BEGIN), text.find(RECOVERY_END)
+    return text[i:j + len(RECOVERY_END)] if 0 <= i < j else ""
+
+
+def write_recovery_section(md_path: Path, body: str) -> None:
+    """Replace (or append) the marked recovery section of ``md_path`` by ``body``."""
+    block = f"{RECOVERY_BEGIN}\n{body.rstrip()}\n{RECOVERY_END}"
+    md_path = Path(md_path)
+    try:
+        text = md_path.read_text(encoding="utf-8")
+    except OSError:
+        text = "# Closed-loop results\n"
+    old = recovery_section(md_path)
+    text = text.replace(old, block) if old else text.rstrip() + "\n\n" + block + "\n"
+    md_path.parent.mkdir(parents=True, exist_ok=True)
+    md_path.write_text(text, encoding="utf-8")
+
+
+def previous_figures(md_path: Path) -> dict[tuple[str, str], tuple[float, float]]:
+    """(scenario, controller) -> (RMS mK, peak mK) of the operation table ``md_path`` holds now."""
+    try:
+        text = Path(md_path).read_text(encoding="utf-8")
+    except OSError:
+        return {}
+    out = {}
+    for line in text.splitlines():
+        if line.startswith("## "):
+            break              # the operation table comes before the first section
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 8 and cells[1] in CONTROLLERS:
+            try:
+                out[(cells[0], cells[1])] = (float(cells[2]), float(cells[3]))
+            except ValueError:
+                continue
+    return out
+
+
+def comparison_table(results: list[RunResult], previous: dict, tolerance: float = 0.10) -> list[str]:
+    """Side by side with the previous figures: RMS and peak, ratio now / before, within ``tolerance``."""
+    lines = ["| scenario | controller | RMS mK before | RMS mK now | ratio | peak mK before | peak mK now | ratio |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    n = ok = 0
+    for r in results:
+        key = (r.scenario, r.controller)
+        if key not in previous:
+            continue
+        rms0, pk0 = previous[key]
+        q = r.quality
+        a, b = q.rms_mK / rms0 if rms0 > 0 else math.inf, q.peak_mK / pk0 if pk0 > 0 else math.inf
+        n += 1
+        ok += abs(a - 1.0) <= tolerance and abs(b - 1.0) <= tolerance
+        lines.append(f"| {r.scenario} | {r.controller} | {rms0:.3f} | {q.rms_mK:.3f} | {a:.3f} | {pk0:.2f} | "
+                     f"{q.peak_mK:.2f} | {b:.3f} |")
+    lines += ["", f"**RMS and peak within {tolerance:.0%} of the previous figures in {ok} of {n} runs.**"]
+    return lines if n else []
+
+
 def write_results(results: list[RunResult], md_path: Path, img_dir: Path, command: str) -> None:
     img_dir.mkdir(parents=True, exist_ok=True)
     scen = list(dict.fromkeys(r.scenario for r in results))
@@ -227,6 +302,15 @@ def write_results(results: list[RunResult], md_path: Path, img_dir: Path, comman
         "",
     ]
     parts += goal_check(results) + [""]
+    cmp = comparison_table(results, previous_figures(md_path))
+    if cmp:
+        parts += ["## Against the previous figures", "",
+                  "RMS and peak of this run against the table this file held before it (issue #11: the five",
+                  "operation scenarios keep their figures within 10 % with the supervisor's set point ramp, the",
+                  "heater as an actuator and the resonance parameter in the loop).", ""] + cmp + [""]
+    kept = recovery_section(md_path)
+    if kept:
+        parts += [kept, ""]
     rf = [rf_heating_rate_mK_s(load_scenario(r.source or r.scenario)) for r in results if r.scenario == "rf_step"][:1]
     parts += [LIMITS.format(rate=rf[0] if rf else float("nan")), ""]
     for s in scen:
