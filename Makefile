@@ -34,8 +34,12 @@ $(STAMP): setup.py setup.cfg package.xml requirements-ros.txt requirements-dev.t
 run: venv
 	$(VENV)/bin/rfgun sim
 
+# Two pytest-xdist workers (CI has 2 cores). Every test file is one work unit, and the files whose
+# checks depend on wall-clock timing run one after the other on one worker (test/conftest.py);
+# the order of the units is the collection's (that group first). PYTEST_WORKERS=0: one process.
+PYTEST_WORKERS ?= 2
 test: venv
-	$(VPY) -m pytest test -q
+	$(VPY) -m pytest test -q -n $(PYTEST_WORKERS) --dist loadgroup --no-loadscope-reorder
 
 bench: venv
 	@set -e; shopt -s nullglob; files=(bench/*.py); \

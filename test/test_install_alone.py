@@ -78,7 +78,9 @@ def fresh(tmp_path_factory):
     # without `wheel` falls back to `setup.py install`, whose setup.cfg puts the scripts in
     # lib/rfgun_ros (the ament layout): either place is looked up below
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--upgrade", "pip"], capture_output=True, timeout=300)
-    res = subprocess.run([str(py), "-m", "pip", "install", "-q", "--disable-pip-version-check",
+    # --no-compile: no .pyc written at install time for the thousands of modules of the ROS wheels;
+    # the modules imported below compile as they load, as in any install
+    res = subprocess.run([str(py), "-m", "pip", "install", "-q", "--disable-pip-version-check", "--no-compile",
                           "-r", str(src / "requirements-ros.txt"), str(src)],
                          capture_output=True, text=True, timeout=900, cwd=tmp)
     assert res.returncode == 0, f"pip install failed:\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
