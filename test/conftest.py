@@ -105,9 +105,10 @@ TIMING_FILES = frozenset({
     'test/faults/test_faults_recorder_load.py',     # two spinning processes saturate both cores
     'test/nodes/test_nodes_sampled.py',             # controllers on their own timers (wall time)
     'test/nodes/test_nodes_epics_gateway.py',       # real-time plant, CA monitors at the tick rate
-    'test/integration/test_integration_graph.py',   # real time against lockstep
-    'test/test_replay.py',                          # player paced at 30x real time
 })
+# (test/integration/test_integration_graph.py's real-time run and test/test_replay.py's paced
+# player check what cannot depend on load -- the trajectory up to the first missed deadline, one
+# answer per tick -- and need no group)
 
 
 def _test_file(item) -> str:
