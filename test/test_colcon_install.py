@@ -40,7 +40,7 @@ COLCON = _colcon_cmd()
 pytestmark = pytest.mark.skipif(COLCON is None, reason="colcon (colcon-core + colcon-ros) not installed")
 
 _IGNORE = shutil.ignore_patterns(".venv", "venv", ".git", "build", "install", "log", "runs", "bags",
-                                 "*.egg-info", "__pycache__", ".pytest_cache", "*.mcap", "out")
+                                 "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis", "*.mcap", "out")
 
 
 @pytest.fixture(scope="module")

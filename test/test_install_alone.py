@@ -34,7 +34,7 @@ PKG = "rfgun_ros"
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 _IGNORE = shutil.ignore_patterns(".venv", "venv", ".git", "build", "install", "log", "runs", "bags",
-                                 "*.egg-info", "__pycache__", ".pytest_cache", "*.mcap", "out", "dist")
+                                 "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis", "*.mcap", "out", "dist")
 
 #: run in the fresh venv with ``python -I``: import everything, report where it came from
 PROBE = r"""
