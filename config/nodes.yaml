@@ -378,6 +378,11 @@ supervisor:
     lifecycle_timeout_s: 5.0
     # plant s between status messages (and on every change)
     diagnostics_period_s: 10.0
+    # lockstep: publish the set point of tick t_k+1 as soon as t_k is answered here (ramp and
+    # scenario profile are deterministic), which takes this node off the tick's critical path; needs
+    # the scenario (its end); an operator request then takes effect one tick later (rfgun sim
+    # lockstep: true; msg_conventions.md) [read-only]
+    setpoint_ahead: false
     # answer only /clock stamps on this grid of plant s (the control period) and ignore the ones
     # between (plant_sim real-time mode with clock_substeps > 1); 0 = answer every /clock [read-
     # only]

@@ -29,7 +29,9 @@ def _call_name(call):
 
 
 def _dict_keys(node):
-    return {_const(k) for k in node.keys} if isinstance(node, ast.Dict) else set()
+    """The literal keys of a dict display; ``**(...)`` entries (key None: rfgun sim's extras of
+    ``--timing sampled``, which the launch file does not offer) are left out."""
+    return {_const(k) for k in node.keys if k is not None} if isinstance(node, ast.Dict) else set()
 
 
 def launch_nodes():

@@ -1,14 +1,8 @@
 """The recorder under load loses nothing (issue #14), and a loss is never silent.
 
-Stress: the default scenario in lockstep, cut to its first DURATION_S (1200 of its 7200 ticks),
-with both cores saturated by two spinning processes and the recorder slowed to 1 ms per message
-(``write_delay_s``, a slow disk), so it cannot keep up with the graph. A loss with the old
-settings needs the recorder a reader history behind (100 ``/diagnostics`` messages, about 200
-ticks). On CI's 2 cores with 0.5 ms per message the recorder made about half the graph's ticks per
-second (2026-12-15, the full 7200 ticks: 50 s with the old settings, 87 s flow-controlled with the
-new ones); at 1 ms it makes about a third, so it is that far behind after about 300 ticks. With
-the new settings the plant waits for the recorder from the moment it is a window (100 ticks)
-behind, and every later tick is that situation again.
+Stress: the default scenario (2 h, 7200 ticks) in lockstep with both cores saturated by two
+spinning processes and the recorder slowed to 0.5 ms per message (``write_delay_s``, a slow
+disk), so it cannot keep up with the graph.
 
 * Old settings (recorder reader KEEP_LAST 1000/100 via ``RFGUN_LEGACY_RECORDER_QOS=1``, no flow
   control ``recorder_window_ticks=0``): messages are lost, and ``rfgun sim`` says so -- one error
@@ -25,36 +19,22 @@ import sys
 from pathlib import Path
 
 import pytest
-import yaml
 
 from rfgun_ros import topics
 from rfgun_ros.bag import read_messages
 from rfgun_ros.bag.verify import bag_stamps, published_from_stats
-from rfgun_ros.resources import config_path
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 HOG = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end:\n    pass\n"
-SLOW_WRITE_S = 0.001
-DURATION_S = 1200       # plant s = ticks (control period 1 s) of the default scenario that are run
-
-
-def _scenario(tmp_path: Path) -> Path:
-    """The default scenario (config/scenarios/default.yaml), only its first DURATION_S."""
-    doc = yaml.safe_load(config_path("scenarios/default.yaml").read_text(encoding="utf-8"))
-    assert doc["duration_s"] > DURATION_S
-    doc["duration_s"] = DURATION_S
-    p = tmp_path / "default_first.yaml"
-    p.write_text(yaml.safe_dump(doc), encoding="utf-8")
-    return p
+SLOW_WRITE_S = 0.0005
 
 
 def _sim(env, run_dir: Path, *extra: str) -> subprocess.CompletedProcess:
-    scn = _scenario(run_dir.parent)
     hogs = [subprocess.Popen([sys.executable, "-c", HOG.format(s=400)]) for _ in range(2)]
     try:
         return subprocess.run(
-            [sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", "pid", "--run-dir",
+            [sys.executable, "-m", "rfgun_ros.cli", "sim", "default", "--controller", "pid", "--run-dir",
              str(run_dir), "--no-plot", "--param", f"mcap_recorder.write_delay_s={SLOW_WRITE_S}", *extra],
             env=env, capture_output=True, text=True, timeout=420)
     finally:
@@ -92,7 +72,7 @@ def test_new_settings_record_every_message(tmp_path, ros_env):
     assert res.returncode == 0, res.stdout + res.stderr
     published = published_from_stats(_stats_files(run_dir), skip_nodes=["mcap_recorder"])
     recorded = bag_stamps(run_dir / "run.mcap")
-    assert published["/clock"].count == DURATION_S
+    assert published["/clock"].count == 7200
     # /diagnostics also holds the recorder's own status messages (not counted above): leave them out
     own = sum(1 for _t, _ty, _l, m in read_messages(str(run_dir / "run.mcap"), topics=[topics.DIAGNOSTICS])
               if m.status[0].name == "rfgun/mcap_recorder")

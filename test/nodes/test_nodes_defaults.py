@@ -1,6 +1,7 @@
 """The shipped parameter file config/nodes.yaml: every declared parameter of every node with its
 default, generated from the declarations (rfgun_ros.nodes.defaults) and usable with
 --ros-args --params-file by a real node process."""
+import select
 import signal
 import subprocess
 import sys
@@ -36,13 +37,25 @@ def test_a_node_starts_from_the_shipped_file(ros_env, tmp_path):
     cmd = [sys.executable, "-m", "rfgun_ros.nodes.llrf_emulator", "--ros-args", "--params-file",
            str(config_path("nodes.yaml")), "-p", "scenario:=short"]
     proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    started = "LLRF model amplitude_loop, 10 pulses per tick"
+    lines = []
     try:
-        time.sleep(3.0)
-        assert proc.poll() is None, proc.stdout.read()
+        # SIGINT only once the node is up (its start-up line, bounded wait): a fixed sleep sent it
+        # before the node's own handler was installed on a loaded machine
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and not any(started in ln for ln in lines):
+            ready, _, _ = select.select([proc.stdout], [], [], 0.5)
+            if ready:
+                line = proc.stdout.readline()
+                if not line:
+                    break                   # the node ended
+                lines.append(line)
+        assert proc.poll() is None, "".join(lines) + proc.stdout.read()
+        assert any(started in ln for ln in lines), "".join(lines)
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=20)
     finally:
         if proc.poll() is None:
             proc.kill()
+    out = "".join(lines) + (out or "")
     assert proc.returncode == 0, out
-    assert "LLRF model amplitude_loop, 10 pulses per tick" in out, out
