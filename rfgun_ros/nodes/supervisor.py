@@ -305,10 +305,7 @@ class Supervisor(ParamNode):
         self.ramp.step(dt_s)
         self.tick_sp = self.ramp.value
         if self.managed:
-            self._count_residual()
-            why = self.mm.check_fallback()
-            if why:
-                self._fallback(why)
+            self._check_fallback()
             self._sync(then=self._send_setpoint)
         else:
             self._send_setpoint()
@@ -321,6 +318,14 @@ class Supervisor(ParamNode):
                 self.scripted_sp = sp
                 if self.request("scenario", [("setpoint_degC", float(sp))]) is None:
                     self._set_own("setpoint_degC", float(sp))
+
+    def _check_fallback(self) -> bool:
+        """The tick's fallback check (residual alarm count, failed solves): True = fell back."""
+        self._count_residual()
+        why = self.mm.check_fallback()
+        if why:
+            self._fallback(why)
+        return bool(why)
 
     def _count_residual(self) -> None:
         if self.mm.mode == AUTO and self.active == MPC and self.residual_on:
@@ -378,13 +383,9 @@ class Supervisor(ParamNode):
         tick); a lost commander is replaced and the set point re-sent, as at any tick."""
         self.tick_sp = ahead[1]
         self.sp_sent = True
-        if self.managed:
-            self._count_residual()
-            why = self.mm.check_fallback()
-            if why:
-                self._fallback(why)
-                self._sync(then=self._send_setpoint)
-                return
+        if self.managed and self._check_fallback():
+            self._sync(then=self._send_setpoint)
+            return
         self._answer_manual()
         self._status()
         self._send_ahead()
