@@ -90,7 +90,22 @@ def case_scenario(case: Case, *, noise_K: float = 0.001, seed: int = 1) -> Scena
                                   "sensor_noise_std_K": noise_K}, where=f"case {case.name!r}")
 
 
-class Rig:
+class _PlantClock:
+    """What both rigs read from their :class:`rfgun_ros.loop.PlantRunner` ``self.plant``."""
+
+    plant: PlantRunner
+
+    @property
+    def t_s(self) -> float:
+        return self.plant.t_s
+
+    @property
+    def t_res(self) -> float:
+        """The cavity's resonance temperature now (degC): the plant's T_res(t), eq. (18)."""
+        return self.plant.resonance_degC()
+
+
+class Rig(_PlantClock):
     """Plant + RF for one case; ``tick(valve, heater)`` per control period.
 
     Order per tick as :func:`rfgun_ros.loop.run_closed_loop`: ``m = measure()`` (with the LLRF's
@@ -125,15 +140,6 @@ class Rig:
             self.rf_end_s = math.inf                 # set when the permit comes
         self.p_cav_W = float("nan")
         self.saturated_pulses = 0                    # pulses with the field not held (P_req > P_max)
-
-    @property
-    def t_s(self) -> float:
-        return self.plant.t_s
-
-    @property
-    def t_res(self) -> float:
-        """The cavity's resonance temperature now (degC): the plant's T_res(t), eq. (18)."""
-        return self.plant.resonance_degC()
 
     def rf_off_at(self, t: float) -> bool:
         c = self.case
@@ -199,7 +205,7 @@ class Rig:
         pl.advance(valve, self._p_avg, heater=h)
 
 
-class ScenarioRig:
+class ScenarioRig(_PlantClock):
     """The rig's interface (``status``, ``measure``, ``advance``, ``permit``) on a scenario file with
     the node graph's cores: :class:`rfgun_ros.loop.PlantRunner` and :class:`rfgun_ros.loop.LlrfRunner`
     (the RF state machine of :mod:`rfgun_ros.model.rf_state`: interlock delay, field ramp that pauses
@@ -225,14 +231,6 @@ class ScenarioRig:
         self.rf_end_s = math.inf if self.startup else (max(ends) if ends else 0.0)
         self._m: Measurement | None = None
         self.heater_rate_limited = 0
-
-    @property
-    def t_s(self) -> float:
-        return self.plant.t_s
-
-    @property
-    def t_res(self) -> float:
-        return self.plant.resonance_degC()
 
     @property
     def permitted(self) -> bool:
