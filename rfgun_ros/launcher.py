@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import json
 import os
 import signal
 import subprocess
@@ -27,6 +28,18 @@ import yaml
 from rfgun_ros import topics
 
 STOP_WAIT_S = (5.0, 3.0)  # after SIGINT, after SIGTERM
+#: the recorder, after SIGINT, writes what is queued before it closes the bag (mcap_recorder's
+#: shutdown_hook): it is given this long, wall s, as long as the bag keeps growing (a slow disk
+#: behind a backlog), before SIGTERM
+RECORDER_STOP_WAIT_S = 120.0
+#: how long the bag and the recorder's log (a progress line every second while it writes its
+#: queue) may stand still, wall s, before a stopping recorder counts as stuck
+RECORDER_STALL_S = 10.0
+#: the environment variable through which a launcher tells its nodes the graph it started:
+#: {topic: [subscriber node names]} as JSON. A node's first message on such a topic waits until
+#: its publisher is matched to these readers (ParamNode.publish), so the first tick reaches
+#: the recorder even when a loaded host discovers the recorder's readers late.
+EXPECTED_READERS_ENV = "RFGUN_EXPECTED_READERS"    # (the same name: rfgun_ros.nodes.common)
 PR_SET_PDEATHSIG = 1      # <linux/prctl.h>
 
 
@@ -97,13 +110,22 @@ class Launcher:
         self.procs.append(np_)
         return np_
 
+    def expect_readers(self, expected_subs: dict[str, set[str]]) -> None:
+        """Tell the nodes started from now on which readers each topic has (EXPECTED_READERS_ENV;
+        ``expected_subs`` as graph_links gives it)."""
+        self.env = dict(self.env, **{EXPECTED_READERS_ENV: json.dumps(
+            {t: sorted(nodes) for t, nodes in sorted(expected_subs.items()) if nodes})})
+
     def dead(self) -> list[NodeProcess]:
         """Nodes that exited although nobody stopped them (plant_sim's exit 0 is its normal end)."""
         return [p for p in self.procs if not p.stopped and p.proc.poll() is not None
                 and not (p.name == "plant_sim" and p.proc.returncode == 0)]
 
-    def stop(self, names: list[str] | None = None) -> None:
-        """Stop nodes (all by default) in the given order: SIGINT, SIGTERM, SIGKILL, then reap."""
+    def stop(self, names: list[str] | None = None, *, growing: list[Path] | None = None) -> None:
+        """Stop nodes (all by default) in the given order: SIGINT, SIGTERM, SIGKILL, then reap.
+        ``growing``: files the nodes write while they stop (the recorder's bag and log): after
+        SIGINT they get up to RECORDER_STOP_WAIT_S as long as one of them grew within
+        RECORDER_STALL_S."""
         todo = [p for p in self.procs if names is None or p.name in names]
         for sig, wait in ((signal.SIGINT, STOP_WAIT_S[0]), (signal.SIGTERM, STOP_WAIT_S[1]), (signal.SIGKILL, 5.0)):
             alive = [p for p in todo if p.proc.poll() is None]
@@ -115,8 +137,18 @@ class Launcher:
                     os.killpg(p.proc.pid, sig)
                 except ProcessLookupError:
                     pass
-            deadline = time.monotonic() + wait
-            while time.monotonic() < deadline and any(p.proc.poll() is None for p in alive):
+            t0 = time.monotonic()
+            deadline = t0 + wait
+            size, grew_at = _size(growing), t0
+            while any(p.proc.poll() is None for p in alive):
+                now = time.monotonic()
+                if sig == signal.SIGINT and growing is not None:
+                    if _size(growing) != size:
+                        size, grew_at = _size(growing), now
+                    if now - grew_at > max(wait, RECORDER_STALL_S) or now - t0 > RECORDER_STOP_WAIT_S:
+                        break
+                elif now >= deadline:
+                    break
                 time.sleep(0.05)
         for p in todo:
             p.stopped = True
@@ -125,10 +157,12 @@ class Launcher:
             except subprocess.TimeoutExpired:
                 pass
 
-    def stop_recorder_last(self) -> None:
-        """Stop every node, the recorder (``mcap_recorder``) last so that it gets everything."""
+    def stop_recorder_last(self, bag: Path | None = None) -> None:
+        """Stop every node, the recorder (``mcap_recorder``) last so that it gets everything; it
+        may take as long as it keeps writing ``bag`` (its backlog), up to RECORDER_STOP_WAIT_S."""
         self.stop([p.name for p in self.procs if p.name != "mcap_recorder"])
-        self.stop(["mcap_recorder"])
+        rec = [p.log_path for p in self.procs if p.name == "mcap_recorder"]
+        self.stop(["mcap_recorder"], growing=[*rec, *([bag] if bag is not None else [])])
 
     def report_died(self, prog: str, failed: list[NodeProcess]) -> None:
         """One message per node that died, with the last lines of its log (stderr)."""
@@ -142,6 +176,17 @@ class Launcher:
         except OSError:
             return ""
         return "\n".join(text[-lines:])
+
+
+def _size(paths: list[Path] | None) -> int:
+    """The summed size of files, bytes (0 for a missing one): it changes when one grows."""
+    total = 0
+    for path in paths or ():
+        try:
+            total += path.stat().st_size
+        except OSError:
+            pass
+    return total
 
 
 def graph_links(controllers: bool = True) -> tuple[dict[str, set[str]], dict[str, set[str]]]:

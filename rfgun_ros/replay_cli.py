@@ -252,6 +252,12 @@ def run_replay(args) -> int:
     failed: list = []
     interrupted = False
     t0 = time.monotonic()
+    exp_subs = {t: {"mcap_recorder"} for t in replayed}
+    for t in required:
+        exp_subs.setdefault(t, set()).add(ctrl)
+    exp_subs[topics.SHADOW_VALVE_COMMAND] = {"mcap_recorder"}
+    exp_pubs = {topics.SHADOW_VALVE_COMMAND: {ctrl}, **{t: {"mcap_player"} for t in required}}
+    launcher.expect_readers(exp_subs)     # (each node's first message waits for these: start race)
     try:
         launcher.start("mcap_recorder", "rfgun_ros.nodes.mcap_recorder")
         launcher.start(ctrl, CONTROLLER_MODULES[args.controller],
@@ -267,11 +273,6 @@ def run_replay(args) -> int:
 
         watcher.node.create_subscription(JointState, topics.SHADOW_VALVE_COMMAND, on_shadow,
                                          topics.topic_qos(topics.SHADOW_VALVE_COMMAND))
-        exp_subs = {t: {"mcap_recorder"} for t in replayed}
-        for t in required:
-            exp_subs.setdefault(t, set()).add(ctrl)
-        exp_subs[topics.SHADOW_VALVE_COMMAND] = {"mcap_recorder"}
-        exp_pubs = {topics.SHADOW_VALVE_COMMAND: {ctrl}, **{t: {"mcap_player"} for t in required}}
         deadline = time.monotonic() + args.startup_timeout
         while True:
             watcher.spin(0.1)
@@ -317,7 +318,7 @@ def run_replay(args) -> int:
     finally:
         if watcher is not None:
             watcher.close()
-        launcher.stop_recorder_last()
+        launcher.stop_recorder_last(out)
     wall = time.monotonic() - t0
     launcher.report_died("rfgun replay", failed)
     if not out.exists():

@@ -186,6 +186,14 @@ def run_sim(args) -> int:
     t0 = time.monotonic()
     interrupted = False
     failed: list = []
+    # the recorder must hold a subscription on every topic of the graph before tick 0, and each
+    # node's first message on a topic waits until these readers are matched (start race)
+    exp_subs, exp_pubs = graph_links(controllers=args.controller != "none")
+    sim_epics.expect(args, exp_subs)
+    if args.controller == "none":   # a set-point-only supervisor hears neither readback nor health
+        for name in (topics.ACTUATORS, topics.DIAGNOSTICS):
+            exp_subs[name].discard("supervisor")
+    launcher.expect_readers(exp_subs)
     try:
         launcher.start("mcap_recorder", "rfgun_ros.nodes.mcap_recorder")
         launcher.start("llrf_emulator", "rfgun_ros.nodes.llrf_emulator")
@@ -198,12 +206,6 @@ def run_sim(args) -> int:
         sim_epics.start(launcher, args)
         launcher.start("plant_sim", "rfgun_ros.nodes.plant_sim")
         watcher = GraphWatcher()
-        # the recorder must hold a subscription on every topic of the graph before tick 0
-        exp_subs, exp_pubs = graph_links(controllers=bool(ctrls))
-        sim_epics.expect(args, exp_subs)
-        if args.controller == "none":   # a set-point-only supervisor hears neither readback nor health
-            for name in (topics.ACTUATORS, topics.DIAGNOSTICS):
-                exp_subs[name].discard("supervisor")
         deadline = time.monotonic() + args.startup_timeout
         while True:
             watcher.spin(0.1)
@@ -248,7 +250,7 @@ def run_sim(args) -> int:
     finally:
         if watcher is not None:
             watcher.close()
-        launcher.stop_recorder_last()
+        launcher.stop_recorder_last(bag)
     wall = time.monotonic() - t0
     launcher.report_died("rfgun sim", failed)
     if not bag.exists():

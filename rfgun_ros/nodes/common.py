@@ -35,6 +35,27 @@ __all__ = ["MeasurementAssembler", "SensorGuard"]   # (re-exported: their home i
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 #: longest wall time a publisher's first message waits for its readers to be matched (ParamNode.publish)
 FIRST_PUBLISH_WAIT_S = 2.0
+#: ... and for the readers its launcher named (rfgun_ros.launcher.EXPECTED_READERS_ENV), which the
+#: launcher saw in the graph before it started the plant: on a starved host a node may discover
+#: them seconds later than the launcher did
+EXPECTED_READERS_WAIT_S = 30.0
+#: (rfgun_ros.launcher.EXPECTED_READERS_ENV; the launcher imports this module's dependencies lazily)
+EXPECTED_READERS_ENV = "RFGUN_EXPECTED_READERS"
+
+
+def expected_readers(text: str | None) -> dict[str, frozenset[str]]:
+    """{topic: subscriber node names} from the launcher's EXPECTED_READERS_ENV value ('' or None:
+    none). A value that is not such a JSON object is a ConfigError naming it."""
+    if not text:
+        return {}
+    try:
+        doc = json.loads(text)
+        if not isinstance(doc, dict) or not all(isinstance(v, list) and all(isinstance(n, str) for n in v)
+                                                for v in doc.values()):
+            raise ValueError("expected {topic: [node names]}")
+    except ValueError as exc:
+        raise ConfigError(f"environment variable {EXPECTED_READERS_ENV} = {text[:80]!r}: {exc}") from None
+    return {str(t): frozenset(v) for t, v in doc.items()}
 
 
 @dataclass(frozen=True)
@@ -120,6 +141,7 @@ class ParamNode(Node):
         self.add_on_set_parameters_callback(self._on_set)
         self._counts: dict[str, int] = {}
         self._stamps: dict[str, StampLog] = {}
+        self._expected_readers = expected_readers(os.environ.get(EXPECTED_READERS_ENV))
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.qos("diagnostics"))
 
     def p(self, key: str):
@@ -159,9 +181,10 @@ class ParamNode(Node):
         """Publish and count (topic count and stamp, rfgun_ros.bag.verify): ``msg`` is a message
         object or its serialized CDR bytes. The first message of each publisher waits (at most
         FIRST_PUBLISH_WAIT_S) until the publisher is matched to every subscription this node's
-        graph shows: a volatile writer does not deliver what it published before a reader matched,
-        and on a loaded machine the recorder can match a node's publisher a moment after that
-        node's first answer (the "first tick missing" start race, docs/faults.md)."""
+        graph shows, and (at most EXPECTED_READERS_WAIT_S) to those its launcher named: a volatile
+        writer does not deliver what it published before a reader matched, and on a loaded machine
+        the recorder can match a node's publisher a moment after that node's first answer (the
+        "first tick missing" start race, docs/faults.md)."""
         topic = pub.topic_name
         if topic not in self._counts:
             self._wait_matched(pub)
@@ -189,16 +212,38 @@ class ParamNode(Node):
 
     def _wait_matched(self, pub) -> None:
         """Block until ``pub`` is matched to the subscriptions the graph shows (DDS threads do the
-        matching; no spinning needed), at most FIRST_PUBLISH_WAIT_S wall s."""
+        matching; no spinning needed), at most FIRST_PUBLISH_WAIT_S wall s; if the launcher named
+        this topic's readers, until those are in this node's graph and matched, at most
+        EXPECTED_READERS_WAIT_S (then a warning naming the absent ones)."""
+        topic = pub.topic_name
+        want = self._expected_readers.get(topic, frozenset())
         t0 = time.monotonic()
-        end = t0 + FIRST_PUBLISH_WAIT_S
-        while pub.get_subscription_count() < self.count_subscribers(pub.topic_name) and time.monotonic() < end:
+        while True:
+            matched = pub.get_subscription_count()
+            ok_all = matched >= self.count_subscribers(topic)
+            missing: set[str] = set()
+            if want:
+                infos = self.get_subscriptions_info_by_topic(topic)
+                missing = set(want) - {i.node_name for i in infos}
+                need = sum(1 for i in infos if i.node_name in want)
+                ok_want = not missing and matched >= need
+            else:
+                ok_want = True
+            waited = time.monotonic() - t0
+            if ok_want and (ok_all or waited >= FIRST_PUBLISH_WAIT_S):
+                break
+            if waited >= (EXPECTED_READERS_WAIT_S if want else FIRST_PUBLISH_WAIT_S):
+                if not ok_want:
+                    self.get_logger().warning(
+                        f"first message on {topic}: after {waited:.1f} s, "
+                        + (f"{', '.join(sorted(missing))} not in the graph" if missing else
+                           f"{matched} of the readers matched")
+                        + "; publishing anyway (the recorder may miss the first messages)")
+                break
             time.sleep(0.002)
-        waited = time.monotonic() - t0
         if waited > 0.005:
-            self.get_logger().info(f"first message on {pub.topic_name} waited {waited:.3f} s for its readers to "
-                                   f"match ({pub.get_subscription_count()} of "
-                                   f"{self.count_subscribers(pub.topic_name)})")
+            self.get_logger().info(f"first message on {topic} waited {waited:.3f} s for its readers to "
+                                   f"match ({pub.get_subscription_count()} of {self.count_subscribers(topic)})")
 
     def publish_diagnostics(self, stamp_ns: int, level: int, message: str, values: dict[str, Any],
                             part: str = "") -> None:

@@ -35,6 +35,7 @@ import time
 from rcl_interfaces.msg import Parameter, ParameterEvent, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParametersAtomically
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
 from rclpy.qos import HistoryPolicy, ReliabilityPolicy, qos_profile_parameter_events
 
@@ -336,10 +337,25 @@ class EpicsGateway(ParamNode):
                 "filters": {n: {"offered": f.offered, "posted": f.posted, "suppressed": f.suppressed,
                                 "superseded": f.superseded} for n, f in self.server.filters.items()}}
 
+    def _take_pending(self) -> None:
+        """Take the newest sample that still waits on each topic (a paced or CPU-starved gateway
+        may not have taken it yet), so that the last PV values and the counts at exit include it."""
+        pvs = self.smap.topic_pvs()
+        for topic, sub in self.subs.items():
+            specs = pvs[topic]
+            with sub.handle:
+                got = sub.handle.take_message(sub.msg_type, sub.raw)
+            if got is not None:
+                self._on_msg(topic, specs, got[0])
+
     def shutdown_hook(self) -> None:
         restore_priority()    # where allowed: stop within a launcher's stop time on a loaded host
         server = getattr(self, "server", None)
         if server is not None:
+            try:
+                self._take_pending()
+            except RCLError as exc:     # the context is already gone: nothing more to take
+                self.get_logger().debug(f"no last samples taken: {exc}")
             server.stop()
             self.write_stats(self.p("stats_file"), self.stats())
 

@@ -251,8 +251,18 @@ class McapRecorder(ParamNode):
     def shutdown_hook(self) -> None:
         # what arrived but is not yet written (a KEEP_ALL queue behind a stop signal): write it
         self._now_ns = self.get_clock().now().nanoseconds
+        before, t_log = sum(self.writer.written_counts.values()), time.monotonic()
         for name in list(self.subs):
-            self._drain(name, limit=None)
+            while True:   # in batches, with a progress line a second (the launcher waits while it grows)
+                n0 = self.received
+                self._drain(name, limit=DRAIN_MAX)
+                now = time.monotonic()
+                if now - t_log >= 1.0:
+                    t_log = now
+                    self.get_logger().info(f"stopping: wrote {sum(self.writer.written_counts.values()) - before} "
+                                           f"queued messages so far")
+                if self.received - n0 < DRAIN_MAX:
+                    break
         self._close_writer()
         error = self.writer.error
         try:

@@ -18,10 +18,11 @@ BAGS = Path(__file__).resolve().parents[2] / "bags"
 
 
 def test_noise_free_data_give_the_true_parameters():
-    spec = GenerationSpec("exact", 2400.0, seed=5, noise_std_K=0.0)
+    # 20 min of data and tol 1e-9 reach the truth to ~3e-5 (40 min and 1e-12: the same in 3x the time)
+    spec = GenerationSpec("exact", 1200.0, seed=5, noise_std_K=0.0)
     ds, _ = generate(spec)
     truth = true_params(spec)
-    res = identify([ds], NOM, step_s=0.5, tol=1e-12)
+    res = identify([ds], NOM, step_s=0.5, tol=1e-9)
     final = {}
     for st in res.stages:
         final.update(relative_error(st, truth))

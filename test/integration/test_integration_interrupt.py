@@ -4,10 +4,11 @@ what was published, the summary is printed, the exit code is 130 and nothing pri
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
-import time
+import threading
 
 import pytest
 
@@ -22,14 +23,27 @@ def test_sigint_to_the_process_group_stops_cleanly(tmp_path, ros_env):
     proc = subprocess.Popen([sys.executable, "-m", "rfgun_ros.cli", "sim", "default", "--controller", "pid",
                              "--run-dir", str(run_dir), "--no-plot"], env=ros_env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    err_lines: list[str] = []
+    running = threading.Event()
+
+    def read_stderr() -> None:   # the progress lines ("t = ... / 7200 s") tell that the ticks run
+        for line in proc.stderr:
+            err_lines.append(line)
+            m = re.match(r"t = +(\d+) /", line.strip())
+            if m and int(m.group(1)) >= 100:
+                running.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
     try:
-        end = time.monotonic() + 120
-        # wait until the scenario runs (the plant has published ticks), then Ctrl-C the group
-        while not (run_dir / "run.mcap").exists() or bag_size(run_dir) < 20_000:
-            assert proc.poll() is None and time.monotonic() < end, "rfgun sim did not start"
-            time.sleep(0.2)
+        # wait until the scenario runs (the plant is past t = 100 s of 7200), then Ctrl-C the group
+        assert running.wait(timeout=120), "rfgun sim did not start:\n" + "".join(err_lines)
+        assert proc.poll() is None, "rfgun sim ended before the interrupt"
         os.killpg(proc.pid, signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        proc.wait(timeout=60)      # (stdout holds only the summary: it cannot fill the pipe)
+        out = proc.stdout.read()
+        reader.join(timeout=10)
+        err = "".join(err_lines)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -45,9 +59,3 @@ def test_sigint_to_the_process_group_stops_cleanly(tmp_path, ros_env):
     for log in run_dir.glob("*.log"):
         assert "Traceback" not in log.read_text(errors="replace"), log.name
 
-
-def bag_size(run_dir) -> int:
-    try:
-        return (run_dir / "run.mcap").stat().st_size
-    except FileNotFoundError:
-        return 0
