@@ -27,7 +27,9 @@ import yaml
 
 from rfgun_ros import topics
 
-STOP_WAIT_S = (5.0, 3.0)  # after SIGINT, after SIGTERM
+#: after SIGINT, after SIGTERM, wall s (a node's exit waits up to 10 s for its readers'
+#: acknowledgements: nodes.common.EXIT_ACK_WAIT_S; normally it is gone in well under a second)
+STOP_WAIT_S = (15.0, 3.0)
 #: the recorder, after SIGINT, writes what is queued before it closes the bag (mcap_recorder's
 #: shutdown_hook): it is given this long, wall s, as long as the bag keeps growing (a slow disk
 #: behind a backlog), before SIGTERM

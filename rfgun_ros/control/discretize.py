@@ -25,7 +25,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
 from rfgun_ros.control.linearize import I_T1, OUTPUT_NAMES, STATE_NAMES, Y_T2, LinearModel
 from rfgun_ros.errors import ConfigError
@@ -80,6 +79,7 @@ def zoh(a: np.ndarray, b: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray
     blk = np.zeros((n + m, n + m))
     blk[:n, :n] = a
     blk[:n, n:] = b
+    from scipy.linalg import expm   # (here: a PID node imports no scipy)
     e = expm(blk * ts)
     return e[:n, :n], e[:n, n:]
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
 from rfgun_ros.control.discretize import DiscreteModel
 from rfgun_ros.control.linearize import OUTPUT_NAMES
@@ -121,6 +120,7 @@ class KalmanFilter:
         a_s = model.A * (1.0 / s)[:, None] * s[None, :]
         c_s = model.C * s[None, :]
         q_s = q / np.outer(s, s)
+        from scipy.linalg import solve_discrete_are   # (here: a PID node imports no scipy)
         try:
             p_s = solve_discrete_are(a_s.T, c_s.T, q_s, r)
         except (np.linalg.LinAlgError, ValueError) as exc:

@@ -15,7 +15,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import root
 
 from rfgun_ros.errors import ModelError
 from rfgun_ros.model.plant import GunPlant, HeatFlows
@@ -88,6 +87,7 @@ def trim(plant: GunPlant, *, setpoint_degC: float | None = None, forward_power_W
         d = plant.derivatives(x, u, t_1)   # steady state: heater inlet T_2 = T_1
         return np.array([d[0], d[1], d[3], d[4]])
 
+    from scipy.optimize import root   # (here: importing the model costs no scipy.optimize)
     sol = root(residual, np.zeros(4), method="hybr", options={"xtol": 1e-13})
     worst = float(np.max(np.abs(residual(sol.x))))
     if worst > 1e-10:  # K/s (or 1/s): hybr reports slow progress once at machine precision

@@ -283,8 +283,11 @@ def make_executor(node=None):
     return EventsExecutor()
 
 
-#: at exit, the longest wall time a node waits for its readers to acknowledge what it published
-EXIT_ACK_WAIT_S = 2.0
+#: at exit, the longest wall time a node waits for its readers to acknowledge what it published:
+#: in lockstep the recorder may be up to a flow-control window (100 ticks, about 1400 messages)
+#: behind, which a starved host needs seconds to take (2 s lost the last 65 ticks of /clock in a
+#: Ctrl-C test on a loaded machine); within the launcher's SIGINT wait (launcher.STOP_WAIT_S)
+EXIT_ACK_WAIT_S = 10.0
 
 
 def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = False) -> int:

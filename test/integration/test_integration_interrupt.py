@@ -18,11 +18,18 @@ from rfgun_ros.bag.verify import check_bag
 pytestmark = pytest.mark.integration
 
 
+def _default_sigint() -> None:
+    """The child's SIGINT as in a terminal: a pytest-xdist worker ignores SIGINT, and an ignored
+    signal stays ignored across exec (Python then installs no KeyboardInterrupt handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_sigint_to_the_process_group_stops_cleanly(tmp_path, ros_env):
     run_dir = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "rfgun_ros.cli", "sim", "default", "--controller", "pid",
                              "--run-dir", str(run_dir), "--no-plot"], env=ros_env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_default_sigint)
     err_lines: list[str] = []
     running = threading.Event()
 
