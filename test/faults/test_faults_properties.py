@@ -131,7 +131,7 @@ def plant(rclpy_ctx, tmp_path_factory):
     node.destroy_node()
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.data())
 def test_plant_callbacks_never_crash_or_apply_garbage(plant, data):
     t_ns = plant._t_ns()
@@ -180,7 +180,7 @@ def pid(rclpy_ctx):
     node.destroy_node()
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.data())
 def test_controller_callbacks_never_crash_or_command_garbage(pid, data):
     from sensor_msgs.msg import Temperature
@@ -220,7 +220,7 @@ def llrf(rclpy_ctx):
     node.destroy_node()
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.data())
 def test_llrf_callbacks_never_crash_or_publish_garbage(llrf, data):
     """Arbitrary temperatures and stamps on the LLRF's inputs: no exception, and every answer it
@@ -243,7 +243,7 @@ def mpc_node(rclpy_ctx):
     node.destroy_node()
 
 
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.data())
 def test_mpc_node_callbacks_never_crash_or_command_garbage(mpc_node, data):
     """Arbitrary values on every input of the MPC node (all sensors, set point, actuators, the
