@@ -101,7 +101,7 @@ def ros_env(tmp_path):
 #: other worker meanwhile runs lockstep and pure tests, whose results do not depend on speed).
 TIMING_GROUP = 'timing'
 TIMING_FILES = frozenset({
-    'test/multihost/test_multihost_faults.py',      # link cuts of 5 and 60 wall s, real-time plant
+    'test/multihost/test_multihost_faults.py',      # link cuts of 3-8 wall s (6 s DDS lease), real-time plant
     'test/faults/test_faults_recorder_load.py',     # two spinning processes saturate both cores
     'test/nodes/test_nodes_sampled.py',             # controllers on their own timers (wall time)
     'test/nodes/test_nodes_epics_gateway.py',       # real-time plant, CA monitors at the tick rate

@@ -8,6 +8,10 @@ private /24 that exists only on their veth links; discovery is unicast to the na
 (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, ROS_STATIC_PEERS = the other two hosts).
 The ``lab`` fixture (conftest.py) skips with the reason when namespaces cannot be made (not
 root, no ``ip``, no permission) and removes the namespaces in its finalizer, also on failure.
+Every node gets a Fast DDS XML profile (FASTRTPS_DEFAULT_PROFILES_FILE): the deployment's
+config/fastdds_multihost.xml, or the link-cut test's SHORT_LEASE_PROFILE (the same writer
+heartbeat plus a short participant lease). The sniffer helpers check that discovery stayed
+unicast to the lab's hosts (ROS_AUTOMATIC_DISCOVERY_RANGE / ROS_STATIC_PEERS honoured).
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ import signal
 import subprocess
 import sys
 import time
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +35,19 @@ from rfgun_ros.sim_cli import RECORDER_WINDOW_TICKS
 HOSTS = ("plant", "ctrl", "rec")
 NODE_HOST = {"plant_sim": "plant", "llrf_emulator": "plant", "supervisor": "ctrl", "mpc_controller": "ctrl",
              "pid_controller": "ctrl", "mcap_recorder": "rec"}
+#: test-only Fast DDS profile: config/fastdds_multihost.xml's writer heartbeat plus a participant
+#: lease of a few wall s (Fast DDS default 20 s), so that link cuts longer than the lease are short
+SHORT_LEASE_PROFILE = Path(__file__).with_name("fastdds_short_lease.xml")
+_FASTDDS_NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+
+
+def participant_lease_s(profile: Path) -> float:
+    """The default participant profile's leaseDuration in ``profile`` (wall s)."""
+    root = ET.parse(profile).getroot()
+    part = next(e for e in root.iterfind("f:participant", _FASTDDS_NS) if e.get("is_default_profile") == "true")
+    lease = part.find("f:rtps/f:builtin/f:discovery_config/f:leaseDuration", _FASTDDS_NS)
+    sec, nanosec = (float(lease.findtext(f"f:{k}", "0", _FASTDDS_NS)) for k in ("sec", "nanosec"))
+    return sec + nanosec * 1e-9
 
 
 @dataclass
@@ -79,6 +97,10 @@ class Graph:
         assert not dead, f"nodes died: {[p.name for p in dead]}\n{self.tails()}"
         self.launcher.stop_recorder_last()
 
+    def log(self, name: str) -> str:
+        """The log (stdout and stderr) of node ``name`` so far."""
+        return next(p for p in self.launcher.procs if p.name == name).log_path.read_text(errors="replace")
+
     def tails(self) -> str:
         return "\n".join(f"--- {p.name}:\n{self.launcher.tail(p)}" for p in self.launcher.procs)
 
@@ -96,11 +118,11 @@ class Graph:
 
 def make_graph(run_dir: Path, base_env: dict, lab: NetnsLab | None, scenario: str, mode: str = "lockstep",
                rate: float = 1.0, plant_extra: dict | None = None, recorder_sim_time: bool = True,
-               heartbeat_profile: bool = True) -> Graph:
+               fastdds_profile: Path | None = None) -> Graph:
     """Parameters as ``rfgun sim SCENARIO --controller mpc`` writes them (rfgun_ros.sim_cli: the
     supervised graph, MPC in AUTO, PID as BACKUP), one
-    params file for every host (each node reads its own section); ``heartbeat_profile``: every
-    node with config/fastdds_multihost.xml (docs/deployment.md)."""
+    params file for every host (each node reads its own section); ``fastdds_profile``: the Fast
+    DDS XML profile of every node, None = config/fastdds_multihost.xml (docs/deployment.md)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     bag = run_dir / "run.mcap"
     stats = {n: run_dir / f"{n}.stats.json" for n in ("plant_sim", "llrf_emulator", "controller", "mcap_recorder",
@@ -131,8 +153,8 @@ def make_graph(run_dir: Path, base_env: dict, lab: NetnsLab | None, scenario: st
     pf = run_dir / "params.yaml"
     write_params(pf, params)
     env = dict(base_env, ROS_LOG_DIR=str(run_dir / "log"))
-    if heartbeat_profile:   # the deployment recipe's Fast DDS profile (writer heartbeat 0.2 s)
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(config_path("fastdds_multihost.xml"))
+    # (default: the deployment recipe's profile, writer heartbeat 0.2 s)
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(fastdds_profile or config_path("fastdds_multihost.xml"))
     return Graph(Launcher(run_dir, env, pf), lab, env, run_dir, bag, stats)
 
 
@@ -141,3 +163,40 @@ def wait_file(path: Path, timeout_s: float) -> None:
     while not path.exists():
         assert time.monotonic() < end, f"{path} did not appear within {timeout_s} s"
         time.sleep(0.05)
+
+
+def start_sniffer(lab: NetnsLab, out: Path, timeout_s: float = 20.0) -> subprocess.Popen:
+    """rfgun_ros.deploy.sniff in the lab's switch namespace (the bridge sees every frame on the
+    links), counting until SIGINT (Graph.close, as one of its ``extra``), then writing its summary
+    to ``out``; returns once it counts (bounded by ``timeout_s`` wall s)."""
+    p = subprocess.Popen(["ip", "netns", "exec", lab.switch, sys.executable, "-m", "rfgun_ros.deploy.sniff", str(out)],
+                         start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        wait_file(out.with_name(out.name + ".ready"), timeout_s)
+    except AssertionError:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait(timeout=5)
+        raise
+    return p
+
+
+def discovery_sockets(lab: NetnsLab) -> dict[str, dict[str, str]]:
+    """Per host, while the graph runs: its UDP sockets (``ss -uan``) and the multicast groups of
+    its link (``ip maddr``)."""
+    return {h: {"sockets": lab.run(h, "ss", "-uan").stdout,
+                "groups": lab.run(h, "ip", "maddr", "show", "dev", "eth0").stdout} for h in lab.hosts}
+
+
+def check_unicast_only(lab: NetnsLab, sniffed: dict, sockets: dict[str, dict[str, str]], domain: int) -> None:
+    """No multicast on the links: every IPv4 packet the sniffer counted went to a host of the lab
+    (unicast; no IGMP, no broadcast), and no node's socket listens on the domain's discovery
+    multicast port or joined a DDS group (``sockets``: discovery_sockets)."""
+    lab_addrs = {h.address for h in lab.hosts.values()}
+    assert sniffed["kinds"].get("ipv4_unicast", 0) > 1000, sniffed      # the graph did talk over the links
+    assert sniffed["not_unicast"] == {}, sniffed["not_unicast"]
+    assert set(sniffed["ipv4_destinations"]) <= lab_addrs, sniffed["ipv4_destinations"]
+    mc_port = 7400 + 250 * domain           # RTPS discovery multicast port PB + DG * domain
+    for h, seen in sockets.items():
+        assert f":{mc_port} " not in seen["sockets"], f"{h}: a socket on the multicast port\n{seen['sockets']}"
+        assert "239.255.0.1" not in seen["sockets"], seen["sockets"]
+        assert "239.255" not in seen["groups"], f"{h} joined a DDS multicast group:\n{seen['groups']}"

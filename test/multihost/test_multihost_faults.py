@@ -1,11 +1,15 @@
 """Link cuts between the hosts of a real-time run (three network-namespace hosts, DDS over UDP).
 
 One real-time run (plant mode realtime, rate 10: 1 plant s = 0.1 wall s) of a calm scenario,
-with, in sequence (wall s; ``ip link set eth0 down`` on the host, then ``up``):
+every node with the test-only Fast DDS profile test/multihost/fastdds_short_lease.xml (the
+deployment's writer heartbeat 0.2 s plus a participant lease of 6 wall s instead of Fast DDS's
+20 s, so that a cut longer than the lease takes seconds, not minutes), with, in sequence (wall s;
+``ip link set eth0 down`` on the host, then ``up``):
 
-* the controller host cut for 5 s, then for 60 s (Fast DDS's participant lease, 20 s, expires
-  in the second cut: the hosts forget each other and discover each other again);
-* the recorder host cut for 5 s, then for 23 s (longer than the lease).
+* the controller host cut for 4 s (longer than ``command_hold_s``, 3 wall s, shorter than the
+  lease), then for 8 s (the lease expires: the hosts forget each other and discover each other
+  again after the restore);
+* the recorder host cut for 3 s, then for 8 s (longer than the lease).
 
 Checked against the plant's fault rules (docs/faults.md) and the publishers' own records:
 
@@ -15,7 +19,14 @@ Checked against the plant's fault rules (docs/faults.md) and the publishers' own
   limit, no rate-limited tick in the run); the gun stays inside the capture range;
 * recorder lost: per topic, published (stats) = recorded + missing; a message is missing only if
   it was published while the recorder was cut off or before the first message reached it after
-  the link came back; every message published during a cut is in the bag late or is missing.
+  the link came back; every message published during a cut is in the bag late or is missing;
+* the lease: after a cut shorter than it, everything of the cut is resent (the recorder gets all
+  of it late; the controller gets the backlog and skips it as stale); after a cut longer than it
+  nothing is (the writers had dropped the forgotten host's readers: the recorder gets none of it,
+  the controller no backlog), and the hosts find each other again (the controller answers, every
+  topic reaches the recorder again);
+* discovery stays unicast to the lab's hosts with this profile (a sniffer on the links' bridge:
+  no multicast, no destination outside the lab; no multicast socket or group on any host).
 
 The measured figures (peak |T_g - SP|, detection and resumption times, messages late / never
 per topic) are printed and appended to $RFGUN_FAULT_FIGURES if set (docs/faults.md table).
@@ -24,6 +35,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from pathlib import Path
 
@@ -34,17 +46,27 @@ from rfgun_ros import topics
 from rfgun_ros.bag import bag_info, read_messages
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP
 
-from .harness import make_graph
+from .harness import (SHORT_LEASE_PROFILE, check_unicast_only, discovery_sockets, make_graph, participant_lease_s,
+                      start_sniffer)
 
 pytestmark = pytest.mark.integration
 
 RATE = 10.0                 # plant s per wall s
 COMMAND_HOLD_S = 30.0       # plant_sim default: hold, then the safe valve
 CAPTURE_RANGE_K = 0.038     # |T_g - T_res| where the amplitude loop saturates (NOTES.md): the gun is lost beyond
-# (wall s after the start, action, host, cut length wall s)
-# (the recovery after a short cut takes up to a few s: the gaps keep the cuts' effects apart)
-SCHEDULE = [(3.0, "ctrl", 5.0), (14.0, "rec", 5.0), (23.0, "ctrl", 60.0), (87.0, "rec", 23.0)]
-END_WALL_S = 114.0
+LEASE_S = participant_lease_s(SHORT_LEASE_PROFILE)    # wall s (6): Fast DDS participant lease of every node
+# a cut at least this far from the lease (wall s) is clearly shorter or longer than it: the hosts
+# forget each other one lease after the last message received (measured: 5.95-5.98 s after the
+# cut with the 6 s lease), and a short cut must leave room for a loaded machine
+LEASE_MARGIN_S = 2.0
+# (wall s after the start, host, cut length wall s): short cuts 4 s (controller: longer than
+# command_hold_s = 3 wall s, so that the safe valve is reached) and 3 s, long cuts 8 s = lease + 2 s.
+# The gaps keep the cuts' effects apart: the recovery after a short cut takes under 1 s, the
+# rediscovery after a long one about 1 s (participant announcements every 1 s); after the long
+# controller cut the recorder must find the controller host again and record its first answers
+# before its own cut, and after the last cut every topic must reach the recorder again
+SCHEDULE = [(3.0, "ctrl", 4.0), (9.0, "rec", 3.0), (14.0, "ctrl", 8.0), (26.0, "rec", 8.0)]
+END_WALL_S = 37.0
 # published on the plant host every tick; the set point (supervisor) and the valve command come
 # from the controller host
 PLANT_TOPICS = [topics.CLOCK, *topics.SENSOR_TOPICS.values(), topics.TRUTH_T_G, topics.ACTUATORS]
@@ -82,7 +104,21 @@ def _bag_ticks(bag: Path) -> dict[str, dict[int, tuple[int, float]]]:
     return out
 
 
-def _analyse_ctrl_cut(d_ns, u_ns, tw, events, rec, setpoint):
+_STALE_RUN = re.compile(r"measurements fresh again; (\d+) stale ones skipped since t = ([0-9.]+) s")
+
+
+def _stale_runs(log: str) -> list[tuple[int, int]]:
+    """(first tick, number of messages) of each run of measurements the controller skipped as
+    older than stale_after_s on arrival (its WARN when the run ends at the next answered tick)."""
+    return [(round(float(t_s)), int(n)) for n, t_s in _STALE_RUN.findall(log)]
+
+
+def _lease_expires(length_s: float) -> bool:
+    """Whether a cut of ``length_s`` wall s outlasts the participant lease (False: it is shorter)."""
+    return length_s > LEASE_S
+
+
+def _analyse_ctrl_cut(d_ns, u_ns, tw, events, rec, setpoint, stale_runs):
     ks = [k for k, t in enumerate(tw) if d_ns <= t < u_ns]
     first = ks[0]
     valve_ev = [(k, e) for k, e, _d in events if e.startswith("valve_") and k >= first - 1]
@@ -109,6 +145,10 @@ def _analyse_ctrl_cut(d_ns, u_ns, tw, events, rec, setpoint):
             "max_applied_move_30_ticks": max(moves),
             "peak_mK": peak * 1e3, "peak_mK_before": before * 1e3,
             "stale_answers_recorded": len(stale),
+            # measurements skipped as stale in the runs that began with a tick of the cut or just
+            # before it (the one in flight; a run of single late ones may be open): after a cut
+            # within the lease, the resent backlog
+            "stale_skipped_of_cut": sum(n for k, n in stale_runs if first - 3 <= k <= ks[-1]),
             "unanswered_ticks": sum(1 for k in range(first, k_ok) if k not in cmd)}
 
 
@@ -118,7 +158,9 @@ def _analyse_rec_cut(d_ns, u_ns, tw, rec):
     for t in TICK_TOPICS:
         got = rec[t]
         # the topic is back for the recorder when its first message arrives after the restore
-        back_ns = min(log for log, _v in got.values() if log >= u_ns)
+        after_restore = [log for log, _v in got.values() if log >= u_ns]
+        assert after_restore, (t, "nothing arrived after the restore")
+        back_ns = min(after_restore)
         late = [k for k in ks if k in got and got[k][0] >= u_ns]
         never = [k for k in ks if k not in got]
         after = [k for k in range(ks[-1] + 1, len(tw)) if k not in got and tw[k] <= back_ns]
@@ -130,15 +172,22 @@ def _analyse_rec_cut(d_ns, u_ns, tw, rec):
 
 
 def test_link_cuts_controller_and_recorder_hosts(lab, ros_env, tmp_path):
+    for _at, host, length in SCHEDULE:
+        assert abs(length - LEASE_S) >= LEASE_MARGIN_S, (length, LEASE_S)    # clearly shorter or longer
+        assert host == "rec" or length > COMMAND_HOLD_S / RATE + 0.5, length   # the safe valve is reached
     scn = _scenario(tmp_path)
     g = make_graph(tmp_path / "run", ros_env, lab, str(scn), mode="realtime", rate=RATE,
                    plant_extra={"tick_times_in_stats": True, "command_hold_s": COMMAND_HOLD_S},
-                   recorder_sim_time=False)    # log time = the recorder's wall clock at receipt
+                   recorder_sim_time=False,    # log time = the recorder's wall clock at receipt
+                   fastdds_profile=SHORT_LEASE_PROFILE)
+    sniff_out = tmp_path / "sniff.json"
     cuts = []
     try:
+        g.extra.append(start_sniffer(lab, sniff_out))
         g.start_nodes()
         g.start_plant()
         t0 = time.monotonic()
+        sockets = discovery_sockets(lab)
         for at, host, length in SCHEDULE:
             time.sleep(max(0.0, t0 + at - time.monotonic()))
             assert g.plant().proc.poll() is None, "plant ended before the cuts:\n" + g.tails()
@@ -150,9 +199,11 @@ def test_link_cuts_controller_and_recorder_hosts(lab, ros_env, tmp_path):
             cuts.append((host, d, u))
         g.wait_plant(timeout_s=END_WALL_S + 60.0)
     finally:
-        g.close()
+        g.close()        # (the sniffer too: SIGINT, it writes its summary)
 
     (tmp_path / "cuts.json").write_text(json.dumps(cuts), encoding="utf-8")   # (host, down ns, up ns)
+    # discovery stayed unicast to the lab's hosts with the short-lease participant profile
+    check_unicast_only(lab, json.loads(sniff_out.read_text()), sockets, int(ros_env["ROS_DOMAIN_ID"]))
     _check(g, cuts)
 
 
@@ -163,10 +214,12 @@ def _check(g, cuts) -> None:
     assert n == int(END_WALL_S * RATE)
     rec = _bag_ticks(g.bag)
     setpoint = next(iter(rec[topics.SETPOINT].values()))[1]    # (constant in this scenario)
-    figures = {"ctrl": [], "rec": []}
+    figures = {"lease_s": LEASE_S, "ctrl": [], "rec": []}
+    stale_runs = _stale_runs(g.log("mpc_controller"))      # (the controller in AUTO)
     for host, d, u in cuts:
+        expired = _lease_expires((u - d) / 1e9)
         if host == "ctrl":
-            f = _analyse_ctrl_cut(d, u, tw, st["events"], rec, setpoint)
+            f = _analyse_ctrl_cut(d, u, tw, st["events"], rec, setpoint, stale_runs)
             # the hold starts at the first tick whose answer could not arrive (the tick published
             # just before the cut may or may not have been answered in time)
             assert f["first_tick_cut"] - 1 <= f["hold_tick"] <= f["first_tick_cut"], f
@@ -175,6 +228,15 @@ def _check(g, cuts) -> None:
             assert f["max_command_step_30_ticks"] <= DEFAULT_MAX_VALVE_STEP, f   # bumpless
             assert f["peak_mK"] < CAPTURE_RANGE_K * 1e3, f
             assert f["stale_answers_recorded"] == 0, f       # the resent backlog was skipped
+            if expired:
+                # the plant's writers had dropped the forgotten controller host: nothing of the cut
+                # was resent (a resent backlog is one message per tick and measurement topic; at
+                # most a few single ones late under load); it answers again after the rediscovery
+                assert f["stale_skipped_of_cut"] < f["ticks_during_cut"], f
+            else:
+                # the hosts kept each other: the cut's measurements came after the restore (at
+                # least one topic's worth of its ticks) and were skipped as stale
+                assert f["stale_skipped_of_cut"] >= f["ticks_during_cut"], f
         else:
             f = _analyse_rec_cut(d, u, tw, rec)
             for t, ft in f["per_topic"].items():
@@ -182,6 +244,11 @@ def _check(g, cuts) -> None:
                     continue   # (the controller host does not answer every tick: counted by the stats only)
                 # every message published during the cut arrived late or never
                 assert ft["late"] + ft["never"] == ft["published_during_cut"], (t, ft)
+                if expired:        # the writers had dropped the forgotten recorder: nothing resent
+                    assert ft["late"] == 0, (t, ft)
+                else:              # the hosts kept each other: everything resent, late
+                    assert ft["never"] == 0, (t, ft)
+        f["lease_expired"] = expired
         figures[host].append(f)
     assert st["faults"]["rate_limited_valve_command"] == 0        # no command step above the slew limit
     cst = json.loads(g.stats["controller"].read_text())

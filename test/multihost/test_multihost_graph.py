@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 
@@ -22,7 +21,7 @@ from rfgun_ros.bag import bag_info
 from rfgun_ros.runlog import read_run
 from rfgun_ros.scenario import load_scenario
 
-from .harness import make_graph, wait_file
+from .harness import check_unicast_only, discovery_sockets, make_graph, start_sniffer
 
 pytestmark = pytest.mark.integration
 
@@ -68,23 +67,15 @@ def _published(graph) -> dict[str, int]:
 def test_three_hosts_lockstep_equal_one_host_bit_for_bit(lab, ros_env, tmp_path):
     # tcpdump-like count of every frame on the links (the bridge's namespace sees all of them)
     sniff_out = tmp_path / "sniff.json"
-    sniffer = subprocess.Popen(["ip", "netns", "exec", lab.switch, sys.executable, "-m", "rfgun_ros.deploy.sniff",
-                                str(sniff_out)], start_new_session=True, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE)
     g = make_graph(tmp_path / "three", ros_env, lab, SCENARIO)
-    g.extra.append(sniffer)
     try:
-        wait_file(tmp_path / "sniff.json.ready", 20.0)
+        g.extra.append(start_sniffer(lab, sniff_out))
         g.start_nodes()
         g.start_plant()
-        sockets = {h: lab.run(h, "ss", "-uan").stdout for h in lab.hosts}
-        groups = {h: lab.run(h, "ip", "maddr", "show", "dev", "eth0").stdout for h in lab.hosts}
+        sockets = discovery_sockets(lab)
         g.wait_plant(timeout_s=60.0 + load_scenario(SCENARIO).n_ticks / 20.0)
     finally:
-        g.close()
-        if sniffer.poll() is None:
-            os.killpg(sniffer.pid, signal.SIGINT)
-        sniffer.wait(timeout=10)
+        g.close()        # (the sniffer too: SIGINT, it writes its summary)
     # one host: the same scenario through rfgun sim (loopback)
     one = tmp_path / "one"
     res = subprocess.run([sys.executable, "-m", "rfgun_ros.cli", "sim", SCENARIO, "--controller", "mpc",
@@ -113,17 +104,6 @@ def test_three_hosts_lockstep_equal_one_host_bit_for_bit(lab, ros_env, tmp_path)
             assert k - START_RACE <= rec.get(t, 0) <= k, f"{t}: recorded {rec.get(t)} != published {k}"
     assert rec[topics.VALVE_COMMAND] >= n - START_RACE
 
-    # no multicast on the links: every IPv4 packet went to a host of the lab (unicast), no IGMP
-    sn = json.loads(sniff_out.read_text())
-    lab_addrs = {h.address for h in lab.hosts.values()}
-    assert sn["kinds"].get("ipv4_unicast", 0) > 1000, sn            # the graph did talk over the links
-    assert sn["not_unicast"] == {}, sn["not_unicast"]
-    assert set(sn["ipv4_destinations"]) <= lab_addrs, sn["ipv4_destinations"]
-    # ... and no socket of a node listens on the DDS multicast port or joined a group
-    domain = int(ros_env["ROS_DOMAIN_ID"])
-    mc_port = 7400 + 250 * domain           # RTPS discovery multicast port PB + DG * domain
-    for h, text in sockets.items():
-        assert f":{mc_port} " not in text, f"{h}: a socket on the discovery multicast port\n{text}"
-        assert "239.255.0.1" not in text, text
-    for h, text in groups.items():
-        assert "239.255" not in text, f"{h} joined a DDS multicast group:\n{text}"
+    # no multicast on the links: every IPv4 packet went to a host of the lab (unicast), no IGMP;
+    # no socket of a node listens on the DDS multicast port or joined a group
+    check_unicast_only(lab, json.loads(sniff_out.read_text()), sockets, int(ros_env["ROS_DOMAIN_ID"]))

@@ -1,11 +1,18 @@
 """Pure parts of the multi-host tools (no root, no processes): the frame classifier of
-rfgun_ros.deploy.sniff and the discovery environment / command prefix of NetnsLab."""
+rfgun_ros.deploy.sniff, the discovery environment / command prefix of NetnsLab and the link-cut
+test's Fast DDS profile."""
 from __future__ import annotations
 
 import struct
+import xml.etree.ElementTree as ET
 
 from rfgun_ros.deploy.netns import NetnsLab
 from rfgun_ros.deploy.sniff import classify
+from rfgun_ros.resources import config_path
+
+from .harness import SHORT_LEASE_PROFILE, participant_lease_s
+
+_NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
 
 def _udp_frame(src: bytes, dst: bytes, dport: int) -> bytes:
@@ -44,3 +51,21 @@ def test_no_lab_without_root_or_ip(monkeypatch):
     monkeypatch.setattr(netns.os, "geteuid", lambda: 0)
     monkeypatch.setattr(netns.shutil, "which", lambda _name: None)
     assert netns.unavailable_reason() == "the ip command (iproute2) is not installed"
+
+
+def test_short_lease_profile_is_the_deployment_one_plus_the_lease_only():
+    """The test-only profile keeps config/fastdds_multihost.xml's writer profile unchanged and
+    sets nothing of the participant but its lease: locators, transports and initial peers stay
+    rmw_fastrtps's (ROS_AUTOMATIC_DISCOVERY_RANGE / ROS_STATIC_PEERS applied on top)."""
+    test_root = ET.parse(SHORT_LEASE_PROFILE).getroot()
+    shipped_root = ET.parse(config_path("fastdds_multihost.xml")).getroot()
+    writers = [[ET.tostring(e) for e in r.iterfind("f:data_writer", _NS)] for r in (test_root, shipped_root)]
+    assert writers[0] == writers[1] and len(writers[0]) == 1
+    assert shipped_root.find("f:participant", _NS) is None        # (the deployment keeps Fast DDS's lease)
+    (part,) = test_root.iterfind("f:participant", _NS)
+    assert part.get("is_default_profile") == "true"
+    leaves = sorted(e.tag.split("}")[1] for e in part.iter() if len(e) == 0)
+    assert leaves == ["nanosec", "nanosec", "sec", "sec"], leaves       # leaseDuration, leaseAnnouncement
+    (disc,) = part.iterfind("f:rtps/f:builtin/f:discovery_config", _NS)
+    assert sorted(e.tag.split("}")[1] for e in disc) == ["leaseAnnouncement", "leaseDuration"]
+    assert participant_lease_s(SHORT_LEASE_PROFILE) == 6.0
