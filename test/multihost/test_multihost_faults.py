@@ -28,6 +28,9 @@ Checked against the plant's fault rules (docs/faults.md) and the publishers' own
 * discovery stays unicast to the lab's hosts with this profile (a sniffer on the links' bridge:
   no multicast, no destination outside the lab; no multicast socket or group on any host).
 
+``RFGUN_LINKCUT=issue`` runs issue #13's own cuts instead (controller host 5 s and 60 s, recorder
+host 5 s and 23 s) with the deployment's profile (Fast DDS's 20 s lease): 114 wall s.
+
 The measured figures (peak |T_g - SP|, detection and resumption times, messages late / never
 per topic) are printed and appended to $RFGUN_FAULT_FIGURES if set (docs/faults.md table).
 """
@@ -45,6 +48,7 @@ import yaml
 from rfgun_ros import topics
 from rfgun_ros.bag import bag_info, read_messages
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP
+from rfgun_ros.resources import config_path
 
 from .harness import (SHORT_LEASE_PROFILE, check_unicast_only, discovery_sockets, make_graph, participant_lease_s,
                       start_sniffer)
@@ -67,6 +71,15 @@ LEASE_MARGIN_S = 2.0
 # before its own cut, and after the last cut every topic must reach the recorder again
 SCHEDULE = [(3.0, "ctrl", 4.0), (9.0, "rec", 3.0), (14.0, "ctrl", 8.0), (26.0, "rec", 8.0)]
 END_WALL_S = 37.0
+PROFILE = SHORT_LEASE_PROFILE
+#: RFGUN_LINKCUT=issue: issue #13's own cuts (controller host 5 s and 60 s, recorder host 5 s and
+#: 23 s) with the deployment's profile (config/fastdds_multihost.xml: Fast DDS's 20 s lease), 114
+#: wall s instead of 37 s; the 20 s table of docs/faults.md came from this schedule
+if os.environ.get("RFGUN_LINKCUT") == "issue":
+    PROFILE = config_path("fastdds_multihost.xml")
+    LEASE_S = 20.0          # Fast DDS's default participant lease (the shipped profile leaves it)
+    SCHEDULE = [(3.0, "ctrl", 5.0), (14.0, "rec", 5.0), (23.0, "ctrl", 60.0), (87.0, "rec", 23.0)]
+    END_WALL_S = 114.0
 # published on the plant host every tick; the set point (supervisor) and the valve command come
 # from the controller host
 PLANT_TOPICS = [topics.CLOCK, *topics.SENSOR_TOPICS.values(), topics.TRUTH_T_G, topics.ACTUATORS]
@@ -179,7 +192,7 @@ def test_link_cuts_controller_and_recorder_hosts(lab, ros_env, tmp_path):
     g = make_graph(tmp_path / "run", ros_env, lab, str(scn), mode="realtime", rate=RATE,
                    plant_extra={"tick_times_in_stats": True, "command_hold_s": COMMAND_HOLD_S},
                    recorder_sim_time=False,    # log time = the recorder's wall clock at receipt
-                   fastdds_profile=SHORT_LEASE_PROFILE)
+                   fastdds_profile=PROFILE)
     sniff_out = tmp_path / "sniff.json"
     cuts = []
     try:
