@@ -213,6 +213,14 @@ def graph_links(controllers: bool = True) -> tuple[dict[str, set[str]], dict[str
     return exp_subs, exp_pubs
 
 
+def recorder_links() -> dict[str, set[str]]:
+    """{topic: {the recorder}} for every topic of the graph (and /diagnostics): what a graph
+    started piece by piece (a test's own) names to Launcher.expect_readers, so that the recorder
+    gets each topic's first message whatever else the graph holds."""
+    subs, _pubs = graph_links(controllers=True)
+    return {t: {topics.RECORDER} for t in [*subs, topics.DIAGNOSTICS]}
+
+
 def verify_recording(prog: str, bag: Path, stats_files) -> bool:
     """Compare every publisher's count (its stats file) with the bag, per topic: each loss is one
     error line naming topic, counts and the missing stamps (rfgun_ros.bag.verify). True if the

@@ -257,7 +257,11 @@ def run_replay(args) -> int:
         exp_subs.setdefault(t, set()).add(ctrl)
     exp_subs[topics.SHADOW_VALVE_COMMAND] = {"mcap_recorder"}
     exp_pubs = {topics.SHADOW_VALVE_COMMAND: {ctrl}, **{t: {"mcap_player"} for t in required}}
-    launcher.expect_readers(exp_subs)     # (each node's first message waits for these: start race)
+    # each node's first message on a topic waits for these readers (start race): also on what the
+    # controller and the player publish besides (diagnostics, the MPC's prediction), which the
+    # recorder records and the end-of-run check counts, but which the start does not wait for
+    launcher.expect_readers({**exp_subs, topics.DIAGNOSTICS: {"mcap_recorder"},
+                             topics.MPC_PREDICTION: {"mcap_recorder"}})
     try:
         launcher.start("mcap_recorder", "rfgun_ros.nodes.mcap_recorder")
         launcher.start(ctrl, CONTROLLER_MODULES[args.controller],

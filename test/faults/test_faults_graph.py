@@ -24,7 +24,7 @@ import yaml
 
 from rfgun_ros import topics
 from rfgun_ros.bag import bag_info, read_messages
-from rfgun_ros.launcher import Launcher, write_params
+from rfgun_ros.launcher import Launcher, recorder_links, write_params
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP, PlantRunner
 from rfgun_ros.scenario import load_scenario
 
@@ -125,6 +125,7 @@ def _graph(tmp_path, ros_env, scn: Path, plant_extra: dict, controller: str | No
     pf = tmp_path / "params.yaml"
     write_params(pf, params)
     la = Launcher(tmp_path, ros_env, pf)
+    la.expect_readers(recorder_links())     # (the recorder gets every first message)
     la.start("mcap_recorder", "rfgun_ros.nodes.mcap_recorder")
     la.start("supervisor", "rfgun_ros.nodes.supervisor")
     la.start("llrf_emulator", "rfgun_ros.nodes.llrf_emulator", remaps=llrf_remaps)

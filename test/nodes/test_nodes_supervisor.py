@@ -20,7 +20,7 @@ import yaml
 
 from rfgun_ros import topics
 from rfgun_ros.bag import read_messages
-from rfgun_ros.launcher import Launcher, write_params
+from rfgun_ros.launcher import Launcher, recorder_links, write_params
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP
 
 pytestmark = pytest.mark.integration
@@ -61,6 +61,7 @@ def _graph(tmp_path, ros_env, scn: Path, mode: str, supervisor_extra=None, plant
     pf = tmp_path / "params.yaml"
     write_params(pf, params)
     la = Launcher(tmp_path, ros_env, pf)
+    la.expect_readers(recorder_links())     # (the recorder gets every first message)
     for name in ("mcap_recorder", "llrf_emulator", "pid_controller", "mpc_controller", "supervisor", "plant_sim"):
         la.start(name, f"rfgun_ros.nodes.{name}")
     return la, bag
@@ -168,9 +169,12 @@ def _by_stamp(bag: Path, topic: str, field: str | None = None) -> dict[int, floa
 
 
 def _commands(bag: Path) -> list[tuple[int, str, float]]:
-    """(stamp, commander, valve) of every valve command in the bag, in order."""
-    return [(topics.stamp_to_ns(m.header.stamp), m.header.frame_id, topics.joint_value(m, topics.VALVE_JOINT))
+    """(stamp, commander, valve) of every valve command in the bag, in stamp order (the bag's order
+    is the recorder's arrival order: on a loaded host a writer repairs a lost sample seconds later,
+    at its next heartbeat, and an in-order reader delivers its later samples after it)."""
+    cmds = [(topics.stamp_to_ns(m.header.stamp), m.header.frame_id, topics.joint_value(m, topics.VALVE_JOINT))
             for _t, _ty, _lt, m in read_messages(str(bag), topics=[topics.VALVE_COMMAND])]
+    return sorted(cmds, key=lambda c: c[0])
 
 
 def _statuses(bag: Path, name: str) -> list[tuple[int, int, str, dict]]:
