@@ -304,7 +304,7 @@ def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = 
     stop: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: stop.append(signum))
-    node = None
+    node = executor = None
     try:
         node = node_factory()
         executor = make_executor(node)
@@ -317,6 +317,10 @@ def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if executor is not None:
+            # no callback runs while the node takes what is queued and closes its files (the
+            # recorder's shutdown_hook takes from its subscriptions itself)
+            executor.shutdown(timeout_sec=EXIT_ACK_WAIT_S)
         if node is not None:
             node.shutdown_hook()
             node.wait_acked(EXIT_ACK_WAIT_S)
