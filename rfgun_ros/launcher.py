@@ -37,11 +37,10 @@ RECORDER_STOP_WAIT_S = 120.0
 #: how long the bag and the recorder's log (a progress line every second while it writes its
 #: queue) may stand still, wall s, before a stopping recorder counts as stuck
 RECORDER_STALL_S = 10.0
-#: the environment variable through which a launcher tells its nodes the graph it started:
-#: {topic: [subscriber node names]} as JSON. A node's first message on such a topic waits until
-#: its publisher is matched to these readers (ParamNode.publish), so the first tick reaches
-#: the recorder even when a loaded host discovers the recorder's readers late.
-EXPECTED_READERS_ENV = "RFGUN_EXPECTED_READERS"    # (the same name: rfgun_ros.nodes.common)
+#: (the start handshake: a node's first message on a topic waits until its publisher is matched
+#: to the readers named here, so the first tick reaches the recorder even when a loaded host
+#: discovers the recorder's readers late)
+EXPECTED_READERS_ENV = topics.EXPECTED_READERS_ENV
 PR_SET_PDEATHSIG = 1      # <linux/prctl.h>
 
 

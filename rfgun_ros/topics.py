@@ -28,6 +28,11 @@ class Topic:
     description: str
 
 
+#: the environment variable through which a launcher tells the nodes it starts the graph's readers:
+#: {topic: [subscriber node names]} as JSON (rfgun_ros.launcher.Launcher.expect_readers; read by
+#: rfgun_ros.nodes.common.ParamNode: a node's first message on such a topic waits for them)
+EXPECTED_READERS_ENV = "RFGUN_EXPECTED_READERS"
+
 # QoS per topic kind: (reliability, durability, history, depth)
 QOS_PROFILES = {
     # every tick's data, recorded: reliable, and deep enough that a recorder lagging a few

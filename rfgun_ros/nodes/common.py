@@ -39,8 +39,7 @@ FIRST_PUBLISH_WAIT_S = 2.0
 #: launcher saw in the graph before it started the plant: on a starved host a node may discover
 #: them seconds later than the launcher did
 EXPECTED_READERS_WAIT_S = 30.0
-#: (rfgun_ros.launcher.EXPECTED_READERS_ENV; the launcher imports this module's dependencies lazily)
-EXPECTED_READERS_ENV = "RFGUN_EXPECTED_READERS"
+EXPECTED_READERS_ENV = topics.EXPECTED_READERS_ENV
 
 
 def expected_readers(text: str | None) -> dict[str, frozenset[str]]:
