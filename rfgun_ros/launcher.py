@@ -144,8 +144,9 @@ class Launcher:
             while any(p.proc.poll() is None for p in alive):
                 now = time.monotonic()
                 if sig == signal.SIGINT and growing is not None:
-                    if _size(growing) != size:
-                        size, grew_at = _size(growing), now
+                    current = _size(growing)
+                    if current != size:
+                        size, grew_at = current, now
                     if now - grew_at > max(wait, RECORDER_STALL_S) or now - t0 > RECORDER_STOP_WAIT_S:
                         break
                 elif now >= deadline:
