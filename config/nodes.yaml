@@ -29,10 +29,16 @@ plant_sim:
     # (real-time mode, sampled controllers): the latest valid command is applied at each tick (zero-
     # order hold), a tick without a new one is a missed period (counted) [read-only]
     command_timing: "tied"
-    # lockstep: wall s without an answer before a warning and a re-send
+    # lockstep (and tick 0 of real time, the warm-up): wall s without an answer before a warning and
+    # a re-send
     answer_timeout_s: 5.0
     # start when the answering nodes are present; false: wait for ~/start
     autostart: true
+    # lockstep: the run pauses before its first tick at or after this plant time, s (every answer of
+    # the tick before is in), until ~/start is called again: a drill acts on a frozen graph (kill a
+    # node, make a request) at a known tick; set it again while paused for the next pause; -1 =
+    # never
+    pause_at_s: -1.0
     # plant s between diagnostics messages
     diagnostics_period_s: 10.0
     # sensor-noise seed (-1 = the scenario's)

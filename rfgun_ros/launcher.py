@@ -83,6 +83,9 @@ class NodeProcess:
     proc: subprocess.Popen
     log_path: Path
     stopped: bool = False
+    #: the signal that ended it when SIGINT did not within its wait ("SIGTERM", "SIGKILL"; None:
+    #: it stopped on SIGINT or by itself)
+    escalated: str | None = None
 
 
 @dataclass
@@ -132,8 +135,12 @@ class Launcher:
             alive = [p for p in todo if p.proc.poll() is None]
             if not alive:
                 break
+            if sig != signal.SIGINT:
+                _dump_stacks(alive)
             for p in alive:
                 p.stopped = True
+                if sig != signal.SIGINT:
+                    p.escalated = signal.Signals(sig).name
                 try:
                     os.killpg(p.proc.pid, sig)
                 except ProcessLookupError:
@@ -159,6 +166,24 @@ class Launcher:
             except subprocess.TimeoutExpired:
                 pass
 
+    def diagnose(self, lines: int = 25) -> str:
+        """What each running node is doing: its threads' Python stacks (SIGUSR1, written to its
+        log) and the last ``lines`` lines of every node's log; for the message of a failed wait."""
+        _dump_stacks([p for p in self.procs if p.proc.poll() is None])
+        return "\n".join(f"--- {p.name} ({'running' if p.proc.poll() is None else f'exit {p.proc.returncode}'}), "
+                         f"{p.log_path}:\n{self.tail(p, lines)}" for p in self.procs)
+
+    def report_unclean_stops(self, prog: str) -> list[NodeProcess]:
+        """One message per node that did not end on SIGINT (it was terminated or killed: what it
+        had not written is lost), with the last lines of its log, which hold the Python stacks of
+        its threads at that moment (nodes.common.run dumps them on SIGUSR1). Returns those nodes."""
+        unclean = [p for p in self.procs if p.escalated]
+        for p in unclean:
+            print(f"{prog}: node {p.name} did not stop on SIGINT within its wait "
+                  f"(launcher.STOP_WAIT_S / RECORDER_STALL_S); it got {p.escalated}. Last lines of "
+                  f"{p.log_path} (its threads' stacks at that moment):\n{self.tail(p, 40)}", file=sys.stderr)
+        return unclean
+
     def stop_recorder_last(self, bag: Path | None = None) -> None:
         """Stop every node, the recorder (``mcap_recorder``) last so that it gets everything; it
         may take as long as it keeps writing ``bag`` (its backlog), up to RECORDER_STOP_WAIT_S."""
@@ -178,6 +203,21 @@ class Launcher:
         except OSError:
             return ""
         return "\n".join(text[-lines:])
+
+
+def _dump_stacks(procs: list[NodeProcess], settle_s: float = 0.5) -> None:
+    """Ask nodes that did not stop on SIGINT for their threads' Python stacks (SIGUSR1: the
+    faulthandler of nodes.common.run writes them to the node's log) before they are terminated:
+    the log then says where a node hung. Only the node's own process (its group may hold others
+    that do not handle SIGUSR1: its default action ends a process)."""
+    for p in procs:
+        try:
+            os.kill(p.proc.pid, signal.SIGUSR1)
+        except ProcessLookupError:
+            pass
+    end = time.monotonic() + settle_s
+    while time.monotonic() < end and any(p.proc.poll() is None for p in procs):
+        time.sleep(0.05)
 
 
 def _size(paths: list[Path] | None) -> int:

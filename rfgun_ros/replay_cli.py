@@ -325,6 +325,7 @@ def run_replay(args) -> int:
         launcher.stop_recorder_last(out)
     wall = time.monotonic() - t0
     launcher.report_died("rfgun replay", failed)
+    launcher.report_unclean_stops("rfgun replay")
     if not out.exists():
         print("rfgun replay: no bag was written", file=sys.stderr)
         return 1

@@ -253,6 +253,7 @@ def run_sim(args) -> int:
         launcher.stop_recorder_last(bag)
     wall = time.monotonic() - t0
     launcher.report_died("rfgun sim", failed)
+    launcher.report_unclean_stops("rfgun sim")
     if not bag.exists():
         print("rfgun sim: no bag was written", file=sys.stderr)
         return 1

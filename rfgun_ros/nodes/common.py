@@ -3,6 +3,7 @@ publish counters, the executor and the Jazzy ``main()`` skeleton. Imports rclpy.
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import json
 import math
 import os
@@ -297,8 +298,10 @@ def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = 
     shut the context down at once): the node then still runs ``shutdown_hook`` (the recorder
     writes what is queued), waits until its readers acknowledged what it published (at most
     EXIT_ACK_WAIT_S; a writer that goes away drops what a reader has not yet received) and only
-    then is destroyed.
+    then is destroyed. SIGUSR1 writes the Python stacks of all threads to stderr (the node's log):
+    the launcher asks for them before it terminates a node that did not stop on SIGINT.
     """
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):

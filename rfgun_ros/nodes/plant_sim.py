@@ -121,9 +121,16 @@ class PlantSim(ParamNode):
                                 "(lockstep protocol); latest (real-time mode, sampled controllers): the latest "
                                 "valid command is applied at each tick (zero-order hold), a tick without a new "
                                 "one is a missed period (counted)", one_of("tied", "latest"), read_only=True),
-        "answer_timeout_s": Param(5.0, "lockstep: wall s without an answer before a warning and a re-send",
+        "answer_timeout_s": Param(5.0, "lockstep (and tick 0 of real time, the warm-up): wall s without an answer "
+                                  "before a warning and a re-send",
                                   positive),
         "autostart": Param(True, "start when the answering nodes are present; false: wait for ~/start"),
+        "pause_at_s": Param(-1.0, "lockstep: the run pauses before its first tick at or after this plant time, s "
+                            "(every answer of the tick before is in), until ~/start is called again: a drill "
+                            "acts on a frozen graph (kill a node, make a request) at a known tick; set it again "
+                            "while paused for the next pause; -1 = never",
+                            lambda v: None if isinstance(v, float) and (v == -1.0 or v > 0.0)
+                            else "expected -1 (never) or a plant time > 0 s"),
         "diagnostics_period_s": Param(10.0, "plant s between diagnostics messages", positive),
         "seed": Param(-1, "sensor-noise seed (-1 = the scenario's)"),
         "stats_file": Param("", "write publish counts and run figures here (JSON) at exit"),
@@ -206,6 +213,11 @@ class PlantSim(ParamNode):
         self.variance = sc.sensor_noise_std_K ** 2
         self.started = False
         self.start_requested = False
+        err = self._pause_error(self.p("pause_at_s"))
+        if err:
+            raise ConfigError(err)
+        self.paused = False
+        self.pause_consumed = -1.0      # the pause_at_s value the run has paused at
         self.current = None           # Measurement of the tick being answered
         self.ans = TickAnswers((VALVE, POWER, SETPOINT))   # the answers of that tick, tied by stamp
         self.last_valve = self.runner.valve_applied
@@ -265,10 +277,28 @@ class PlantSim(ParamNode):
             f"scenario '{sc.name}': {sc.duration_s:.0f} s, {sc.n_ticks} ticks, mode {self.p('mode')}, "
             f"LLRF {'topic' if self.p('require_llrf') else 'scenario power'}, trim valve {self.last_valve:.4f}")
 
+    def _pause_error(self, pause_s: float) -> str | None:
+        if pause_s > 0 and self.p("mode") != "lockstep":
+            return (f"parameter plant_sim.pause_at_s = {pause_s!r} s needs mode = 'lockstep' (a real-time plant "
+                    "follows the wall clock)")
+        return None
+
+    def validate_request(self, params) -> str | None:
+        for prm in params:
+            if prm.name == "pause_at_s":
+                return self._pause_error(prm.value)
+        return None
+
     # ---- start -------------------------------------------------------------------------------
     def _on_start(self, request, response):
-        self.start_requested = True
         response.success = True
+        if self.paused:
+            self.paused = False
+            response.message = f"resumed at t = {self._t_ns() * 1e-9:g} s"
+            self.get_logger().info(response.message)
+            self._next_tick()
+            return response
+        self.start_requested = True
         response.message = "starting once every subscription in the graph is matched"
         return response
 
@@ -343,7 +373,14 @@ class PlantSim(ParamNode):
             self._check_intruders()
         if self.window:
             self._check_recorder(now)
-        if self.p("mode") != "lockstep" or self.current is None:
+        if self.current is None:
+            return
+        if self.p("mode") != "lockstep":
+            if self.rt_timer is None and not stalled:
+                # real time before the wall clock runs: tick 0 waits for its answers as in lockstep
+                # (the warm-up); one lost on the readers' side (the start race) is re-sent
+                missing = [n for n in self._missing() if not (self.latest_mode and n == VALVE)]
+                self._resend_if_waiting(missing, now)
             return
         if stalled:
             # this process itself did not run for a while (e.g. DDS blocked in a write to a killed
@@ -362,6 +399,10 @@ class PlantSim(ParamNode):
             if waited >= self.p("lost_tick_period_s"):
                 self._advance()
             return
+        self._resend_if_waiting(missing, now)
+
+    def _resend_if_waiting(self, missing: list[str], now: float) -> None:
+        """Re-send the tick in progress when answers are missing for answer_timeout_s wall s."""
         if missing and now - self.wait_since > self.p("answer_timeout_s"):
             self.get_logger().warning(f"tick {self.runner.k} (t = {self.runner.t_s:.0f} s): still waiting for "
                                       f"{', '.join(missing)} after {now - self.wait_since:.1f} s; re-sending")
@@ -468,7 +509,16 @@ class PlantSim(ParamNode):
 
     def _next_tick(self) -> None:
         """Publish the next tick, or wait (``_on_progress``) until the recorder is within the window:
-        no reader or writer history can then overflow, however slow the recorder is."""
+        no reader or writer history can then overflow, however slow the recorder is. At
+        ``pause_at_s``: nothing until ~/start (``_on_start``)."""
+        pause = self.p("pause_at_s")
+        if pause > 0 and pause != self.pause_consumed and self._t_ns() >= topics.seconds_to_ns(pause):
+            if not self.paused:
+                self.paused = True
+                self.pause_consumed = pause     # (a value set while paused is the next pause)
+                self.get_logger().info(f"paused before tick {self.runner.k} (t = {self._t_ns() * 1e-9:g} s): "
+                                       "call ~/start to resume")
+            return
         if not self.window or self._recorder_caught_up():
             self._publish_tick()
             return

@@ -443,19 +443,22 @@ def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
     recorded T_g exactly), counts the held ticks and flags 'LLRF lost' (WARN) on /diagnostics."""
     n = 150
     scn = _scenario(tmp_path, n, "llrf")
+    # the plant pauses before tick 40 (the LLRF answered tick 39): the kill comes at a known tick
+    killed_at = 40
     la, bag = _graph(tmp_path, ros_env, scn, {
         "controller_node": "pid_controller", "answer_timeout_s": 0.5, "lost_timeout_s": 4.0,
-        "lost_tick_period_s": 0.05}, "pid_controller")
+        "lost_tick_period_s": 0.05, "pause_at_s": float(killed_at)}, "pid_controller")
     probe = Probe(ros_env)
     try:
         _wait_recorder_ready(probe, "pid_controller")
         probe.start_plant()
-        probe.wait_for(lambda: len(probe.ticks) >= 40, 60.0, "40 ticks")
-        killed_at = len(probe.ticks)
+        probe.wait_for(lambda: f"paused before tick {killed_at} " in (tmp_path / "plant_sim.log").read_text(),
+                       60.0, f"the pause before tick {killed_at}")
         llrf = next(p for p in la.procs if p.name == "llrf_emulator")
         llrf.stopped = True
         llrf.proc.send_signal(signal.SIGKILL)
         llrf.proc.wait(timeout=10)
+        probe.start_plant()    # resume
         _finish(la, probe)
     finally:
         probe.close()
@@ -466,7 +469,7 @@ def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
     # (the gun runs away after the loss; the PID's large moves are slew-limited, also events)
     assert [e for _k, e in ev if e != "rate_limited_valve_command"] == ["forward_power_lost"], ev
     k_lost = ev[0][0]
-    assert abs(k_lost - killed_at) <= 2, (k_lost, killed_at)   # lockstep stopped at the tick of the kill
+    assert k_lost == killed_at, (k_lost, killed_at)   # lockstep stopped at the tick of the kill
     assert all(k > k_lost for k, e in ev if e == "rate_limited_valve_command"), ev
     stamps, truth, act, applied = _series(bag, n)
     pfor = _by_stamp(bag, topics.FORWARD_POWER, topics.FORWARD_POWER_JOINT)

@@ -166,13 +166,17 @@ def caproto_cli(env, tool: str, *args) -> str:
     return out.stdout + out.stderr
 
 
-def wait_for(cond, timeout_s: float, what: str, step_s: float = 0.2):
+def wait_for(cond, timeout_s: float, what: str, step_s: float = 0.2, launcher: Launcher | None = None):
+    """Poll ``cond`` until true; on time-out fail, with what the graph's nodes were doing
+    (``launcher``: their stacks and log tails)."""
     end = time.monotonic() + timeout_s
     while True:
         v = cond()
         if v:
             return v
-        assert time.monotonic() < end, f"timed out waiting for {what}"
+        if time.monotonic() >= end:
+            detail = f"\n{launcher.diagnose()}" if launcher is not None else ""
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}{detail}")
         time.sleep(step_s)
 
 
@@ -362,7 +366,7 @@ def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
                 topics.FORWARD_POWER: {"plant_sim", "epics_gateway"}, topics.ACTUATORS: {"pid_controller"},
                 topics.CLOCK: {"supervisor"}, topics.SETPOINT: {"pid_controller", "epics_gateway", "epics_probe"}}
         wait_for(lambda: all(n <= ros.subscribers(t) for t, n in need.items()) and not la.dead(), 60.0,
-                 "graph discovery")
+                 "graph discovery", launcher=la)
         cli = CaClient(env)
         # the gateway has read the supervisor's parameters: its interface is there
         wait_for(lambda: cli.value("RFGUN:SP:REQ") == 61.35, 30.0, "SP:REQ = the supervisor's set point")
@@ -374,7 +378,7 @@ def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
         mon = Monitor(env, DURATION_S / 5.0 + 12.0, watched)
         ros.start_plant()
         # every PV of the map, read while the gun runs (a fresh read, not a monitor)
-        wait_for(lambda: len(ros.t_g) >= 5, 30.0, "first ticks")
+        wait_for(lambda: len(ros.t_g) >= 5, 30.0, "first ticks", launcher=la)
         got = cli.get(*[p.name for p in smap.pvs])
         cli_get = caproto_cli(env, "caproto-get", "RFGUN:T_G", "RFGUN:VALVE:RBV", "RFGUN:LLRF:PFOR")
         plant = next(p for p in la.procs if p.name == "plant_sim")

@@ -177,6 +177,27 @@ def _commands(bag: Path) -> list[tuple[int, str, float]]:
     return sorted(cmds, key=lambda c: c[0])
 
 
+def _resent_ticks(run_dir: Path) -> set[int]:
+    """Stamps (ns) of the ticks plant_sim re-sent (no answer within answer_timeout_s: on a loaded
+    host a first sample can wait for a DDS repair), from its log's warnings."""
+    text = (run_dir / "plant_sim.log").read_text(errors="replace")
+    return {topics.seconds_to_ns(float(t)) for t in re.findall(r"\(t = ([0-9.]+) s\): still waiting .*; re-sending", text)}
+
+
+def _answers(bag: Path, run_dir: Path) -> list[tuple[int, str, float]]:
+    """The valve commands, one per answered tick: a tick the plant re-sent may be answered again
+    (the answer may have been what was lost), by the same commander with the same valve; such a
+    repeat is checked and dropped, any other second command is kept (and fails a per-tick check)."""
+    resent = _resent_ticks(run_dir)
+    out: list[tuple[int, str, float]] = []
+    for c in _commands(bag):
+        if out and out[-1][0] == c[0] and c[0] in resent:
+            assert c[1:] == out[-1][1:], f"a re-sent tick answered differently: {out[-1]} then {c}"
+            continue
+        out.append(c)
+    return out
+
+
 def _statuses(bag: Path, name: str) -> list[tuple[int, int, str, dict]]:
     out = []
     for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.DIAGNOSTICS]):
@@ -253,7 +274,7 @@ def test_setpoint_ramped_and_tracked_refusals_audited_inactive_mpc_silent(tmp_pa
     assert reasons[0] == "accepted" and reasons[1] == r_bad.reason
     assert set(_modes(bag)) == {"BACKUP"}
 
-    cmds = _commands(bag)
+    cmds = _answers(bag, tmp_path)
     assert [c[1] for c in cmds] == ["pid_controller"] * n and [c[0] for c in cmds] == [k * S for k in range(n)]
     mpc = json.loads((tmp_path / "mpc_controller.json").read_text())["published"]
     assert mpc.get(topics.VALVE_COMMAND, 0) == 0 and mpc.get(topics.MPC_PREDICTION, 0) == 0
@@ -266,21 +287,26 @@ def test_auto_backup_manual_auto_bumpless_during_cold_water_step(tmp_path, ros_e
     while a controller regulates (inside the capture range in MANUAL)."""
     n = 360
     scn = _scenario(tmp_path, n, "modes", cw_step=(60.0, 0.1))
-    la, bag = _graph(tmp_path, ros_env, scn, "AUTO")
+    # the plant pauses before each request's tick (pause_at_s, set again for the next one): the
+    # requests take effect at known ticks however fast the graph runs ahead of this test's view
+    la, bag = _graph(tmp_path, ros_env, scn, "AUTO", plant_extra={"pause_at_s": 40.0})
     op = Operator(ros_env)
     results = []
+    plant_log = tmp_path / "plant_sim.log"
     try:
         op.ready(la)
         op.start_plant()
-        for t_s, req in ((40, {"mode": "BACKUP"}), (100, {"mode": "MANUAL"}), (None, {"manual_valve": None}),
-                         (130, {"mode": "AUTO"})):
-            if t_s is None:
+        for t_s, req, next_pause_s in ((40, {"mode": "BACKUP"}, 100), (100, {"mode": "MANUAL"}, 101),
+                                       (101, {"manual_valve": None}, 130), (130, {"mode": "AUTO"}, -1)):
+            op.wait_for(lambda t_s=t_s: f"paused before tick {t_s} " in plant_log.read_text(), 60.0,
+                        f"the pause before t = {t_s} s")
+            if req.get("manual_valve", 0) is None:
                 # the operator nudges the valve by +0.0005 from the supervisor's MANUAL target
                 op.wait_for(lambda: op.status.get("manual_valve_target"), 60.0, "the MANUAL target")
                 req = {"manual_valve": round(float(op.status["manual_valve_target"]) + 0.0005, 6)}
-            else:
-                op.wait_for(lambda t_s=t_s: op.t_ns >= t_s * S, 60.0, f"t = {t_s} s")
             results.append((req, op.set("supervisor", "op", **req)))
+            assert op.set("plant_sim", pause_at_s=float(next_pause_s)).successful
+            op.start_plant()      # resume
         op.finish(la)
     finally:
         op.close()
@@ -288,13 +314,15 @@ def test_auto_backup_manual_auto_bumpless_during_cold_water_step(tmp_path, ros_e
     for req, res in results:
         assert res.successful, (req, res.reason)
     assert _modes(bag) == ["AUTO", "BACKUP", "MANUAL", "AUTO"]
-    cmds = _commands(bag)
+    cmds = _answers(bag, tmp_path)
     stamps = [c[0] for c in cmds]
     assert stamps == [k * S for k in range(n)], "a tick without exactly one command"
     who = [c[1] for c in cmds]
     # the commanders in order, each switch once
     runs = [w for i, w in enumerate(who) if i == 0 or who[i - 1] != w]
     assert runs == ["mpc_controller", "pid_controller", "supervisor", "mpc_controller"]
+    # each request made while the plant paused before its tick took effect at that very tick
+    assert [i for i in range(1, n) if who[i] != who[i - 1]] == [40, 100, 130]
     valve = np.array([c[2] for c in cmds])
     # (the MPC plans with the slew limit, its moves exceed it at most by the solver tolerance)
     assert np.max(np.abs(np.diff(valve))) <= DEFAULT_MAX_VALVE_STEP + 1e-6
@@ -334,16 +362,21 @@ def test_mpc_killed_falls_back_to_pid_within_one_period(tmp_path, ros_env):
     (WARN, the reason) and on the mode topic; a request to return to AUTO is refused (MPC lost)."""
     n = 200
     scn = _scenario(tmp_path, n, "kill")
-    la, bag = _graph(tmp_path, ros_env, scn, "AUTO", {"controller_timeout_s": 1.0})
+    # the plant pauses before tick 50 (every answer of tick 49 in): the MPC dies at a known tick
+    # however far a fast graph runs ahead of this test's view of it
+    la, bag = _graph(tmp_path, ros_env, scn, "AUTO", {"controller_timeout_s": 1.0}, {"pause_at_s": 50.0})
     op = Operator(ros_env)
+    plant_log = tmp_path / "plant_sim.log"
     try:
         op.ready(la)
         op.start_plant()
-        op.wait_for(lambda: op.t_ns >= 50 * S, 60.0, "tick 50")
+        op.wait_for(lambda: "paused before tick 50" in plant_log.read_text(), 60.0, "the pause before tick 50")
+        assert op.t_ns <= 49 * S
         mpc = next(p for p in la.procs if p.name == "mpc_controller")
         mpc.stopped = True
         mpc.proc.send_signal(signal.SIGKILL)
         mpc.proc.wait(timeout=10)
+        op.start_plant()      # resume
         op.wait_for(lambda: op.t_ns >= 120 * S, 60.0, "tick 120")
         r_auto = op.set("supervisor", "op", mode="AUTO")
         op.finish(la)
@@ -351,7 +384,7 @@ def test_mpc_killed_falls_back_to_pid_within_one_period(tmp_path, ros_env):
         op.close()
         la.stop()
     assert not r_auto.successful and "mpc_controller is lost" in r_auto.reason
-    cmds = _commands(bag)
+    cmds = _answers(bag, tmp_path)
     stamps = [c[0] for c in cmds]
     assert len(stamps) == len(set(stamps)) and stamps == sorted(stamps), "a tick with two commands"
     who = [c[1] for c in cmds]
@@ -362,7 +395,7 @@ def test_mpc_killed_falls_back_to_pid_within_one_period(tmp_path, ros_env):
     # its unacknowledged samples with it): only those, just before the switch
     missing = sorted(set(range(n)) - {t // S for t in stamps})
     assert all(k_switch - 5 <= k < k_switch for k in missing), (missing, k_switch)
-    assert 50 <= k_switch and set(who[:i_switch]) == {"mpc_controller"} and set(who[i_switch:]) == {"pid_controller"}
+    assert k_switch == 50 and set(who[:i_switch]) == {"mpc_controller"} and set(who[i_switch:]) == {"pid_controller"}
     plant = json.loads((tmp_path / "plant_sim.json").read_text())
     assert plant["faults"]["held_ticks"] == 0 and plant["faults"]["safe_valve_ticks"] == 0
     assert plant["missed"] == {"valve_command": 0, "forward_power": 0}
@@ -396,7 +429,7 @@ def test_mpc_failing_solves_fall_back_and_are_reported(tmp_path, ros_env):
     finally:
         op.close()
         la.stop()
-    cmds = _commands(bag)
+    cmds = _answers(bag, tmp_path)
     assert [c[0] for c in cmds] == [k * S for k in range(n)]
     who = [c[1] for c in cmds]
     k_switch = who.index("pid_controller")
