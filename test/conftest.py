@@ -3,62 +3,76 @@
 At import (i.e. once per pytest process, before any test imports rclpy):
 
 * ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless already set (DDS stays on loopback);
-* ``ROS_DOMAIN_ID`` = a domain of this pytest process in 1..101 (see below);
+* ``ROS_DOMAIN_ID`` = a domain in 1..101 held by this pytest process (see below);
 * ``ROS_LOG_DIR`` = a temporary directory (removed at exit), so rcl never writes to ~/.ros;
 * ``AMENT_PREFIX_PATH`` = ``sys.prefix`` unless set (the venv holds the ament index).
 
-The ``ros_env`` fixture gives the environment for node subprocesses of one test, with a *fresh*
-domain id (different from the session's and from every other test's of this process, until the
-process has used all of its domains), so tests that run concurrently never see each other's nodes.
+The ``ros_env`` fixture gives the environment for node subprocesses of one test, with a domain
+id of its own for the test's duration, so tests that run concurrently never see each other's
+nodes.
 
-Domains of a run: the 101 ids are taken in a rotated order (the rotation from the pid, or with
-pytest-xdist from the run's uid, so that two concurrent pytest runs are unlikely to use the same
-id at the same time) and dealt out to the xdist workers in turn (worker w of n gets the ids at
-positions w, w + n, w + 2n, ...): the workers of one run never share a domain. Without xdist the
-one process has them all.
+Domains are *held*, not only spread: each id has a lock file in the temporary directory
+(``rfgun_ros_test_domains/<id>.lock``, an exclusive ``flock``), which the session (for its
+lifetime) or a test (until its teardown) holds while it uses the id; the kernel releases it when
+the process ends, however it ends. So no two pytest processes on the machine -- the xdist
+workers of one run, or two runs started side by side -- ever use the same domain at the same
+time. (Before, two runs side by side each cycled through all ids from a rotation of their pid,
+and did meet: one test's supervisor audited another run's requests.) A process tries the ids in a
+rotated order (from its pid) and goes on from the last one it took, so a test does not get the
+domain the previous test just left.
 """
 
 import atexit
-import itertools
+import fcntl
 import os
 import shutil
 import sys
 import tempfile
-import zlib
+from pathlib import Path
 
 import pytest
 
 #: Domain ids used by the tests: 1..101 (0 is avoided; Fast DDS on localhost accepts these).
 DOMAIN_MIN, DOMAIN_COUNT = 1, 101
+LOCK_DIR = Path(tempfile.gettempdir()) / "rfgun_ros_test_domains"
 
 
-def _worker_domains() -> list[int]:
-    """The domain ids of this pytest process (an xdist worker or the only process), in the order
-    of use: the first is the session's, the others are dealt out to the tests in turn."""
-    run_uid = os.environ.get('PYTEST_XDIST_TESTRUNUID')
-    offset = (zlib.crc32(run_uid.encode()) if run_uid else os.getpid()) % DOMAIN_COUNT
-    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')      # 'gw0', 'gw1', ... (xdist)
-    count = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
-    index = int(worker.removeprefix('gw'))
-    if not 0 <= index < count or DOMAIN_COUNT // count < 2:
-        raise RuntimeError(f"test/conftest.py: xdist worker {worker} of {count}: at most "
-                           f"{DOMAIN_COUNT // 2} workers can have two ROS domains each")
-    return [DOMAIN_MIN + (offset + k) % DOMAIN_COUNT for k in range(index, DOMAIN_COUNT, count)]
+class DomainPool:
+    """The ROS domain ids of this pytest process, each held through an exclusive lock file while
+    in use (see the module docstring)."""
+
+    def __init__(self) -> None:
+        LOCK_DIR.mkdir(exist_ok=True)
+        self.next = os.getpid() % DOMAIN_COUNT
+
+    def acquire(self) -> tuple[int, int]:
+        """(domain id, lock fd): the first free id from where the last search stopped."""
+        for k in range(DOMAIN_COUNT):
+            idx = (self.next + k) % DOMAIN_COUNT
+            fd = os.open(LOCK_DIR / f"{DOMAIN_MIN + idx}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                continue
+            self.next = idx + 1
+            return DOMAIN_MIN + idx, fd
+        raise RuntimeError(f"test/conftest.py: all {DOMAIN_COUNT} ROS domains ({DOMAIN_MIN}.."
+                           f"{DOMAIN_MIN + DOMAIN_COUNT - 1}) are held by other test processes "
+                           f"(lock files in {LOCK_DIR})")
+
+    @staticmethod
+    def release(fd: int) -> None:
+        os.close(fd)     # (closing the descriptor drops the flock)
 
 
-_DOMAINS = _worker_domains()
-_per_test = itertools.count(0)
-
-
-def _domain(k: int) -> int:
-    """The k-th domain id of this process (k = 0 is the session's own, k >= 1 cycles over the
-    others)."""
-    return _DOMAINS[0] if k == 0 else _DOMAINS[1 + (k - 1) % (len(_DOMAINS) - 1)]
+_POOL = DomainPool()
+_SESSION_DOMAIN, _SESSION_LOCK = _POOL.acquire()     # held until the process ends
 
 
 def _setup_session_env() -> str:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    os.environ['ROS_DOMAIN_ID'] = str(_domain(0))
+    os.environ['ROS_DOMAIN_ID'] = str(_SESSION_DOMAIN)
     log_dir = tempfile.mkdtemp(prefix='rfgun_ros_test_log_')
     atexit.register(shutil.rmtree, log_dir, ignore_errors=True)
     os.environ['ROS_LOG_DIR'] = log_dir
@@ -80,10 +94,12 @@ def ros_session_env():
 
 @pytest.fixture
 def ros_env(tmp_path):
-    """Environment dict for node subprocesses of this test: a fresh ROS_DOMAIN_ID, loopback
+    """Environment dict for node subprocesses of this test: a ROS_DOMAIN_ID held by this test
+    until its teardown (no other test, of this run or another, has it meanwhile), loopback
     discovery, logs under ``tmp_path/ros_log`` and unbuffered Python output."""
+    domain, lock = _POOL.acquire()
     env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(_domain(1 + next(_per_test)))    # never the session's domain
+    env['ROS_DOMAIN_ID'] = str(domain)    # (never the session's: that one is held)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE',
                                                           'LOCALHOST')
     log_dir = tmp_path / 'ros_log'
@@ -91,7 +107,10 @@ def ros_env(tmp_path):
     env['ROS_LOG_DIR'] = str(log_dir)
     env['AMENT_PREFIX_PATH'] = os.environ.get('AMENT_PREFIX_PATH') or sys.prefix
     env['PYTHONUNBUFFERED'] = '1'
-    return env
+    try:
+        yield env
+    finally:
+        _POOL.release(lock)
 
 
 # ---- pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``) ---------------------------------
