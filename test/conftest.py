@@ -12,7 +12,7 @@ id of its own for the test's duration, so tests that run concurrently never see 
 nodes.
 
 Domains are *held*, not only spread: each id has a lock file in the temporary directory
-(``rfgun_ros_test_domains/<id>.lock``, an exclusive ``flock``), which the session (for its
+(``rfgun_ros_test_domains/<id>.lock``, an exclusive ``flock``; test/ros_domains.py), which the session (for its
 lifetime) or a test (until its teardown) holds while it uses the id; the kernel releases it when
 the process ends, however it ends. So no two pytest processes on the machine -- the xdist
 workers of one run, or two runs started side by side -- ever use the same domain at the same
@@ -23,48 +23,14 @@ domain the previous test just left.
 """
 
 import atexit
-import fcntl
 import os
 import shutil
 import sys
 import tempfile
-from pathlib import Path
 
 import pytest
 
-#: Domain ids used by the tests: 1..101 (0 is avoided; Fast DDS on localhost accepts these).
-DOMAIN_MIN, DOMAIN_COUNT = 1, 101
-LOCK_DIR = Path(tempfile.gettempdir()) / "rfgun_ros_test_domains"
-
-
-class DomainPool:
-    """The ROS domain ids of this pytest process, each held through an exclusive lock file while
-    in use (see the module docstring)."""
-
-    def __init__(self) -> None:
-        LOCK_DIR.mkdir(exist_ok=True)
-        self.next = os.getpid() % DOMAIN_COUNT
-
-    def acquire(self) -> tuple[int, int]:
-        """(domain id, lock fd): the first free id from where the last search stopped."""
-        for k in range(DOMAIN_COUNT):
-            idx = (self.next + k) % DOMAIN_COUNT
-            fd = os.open(LOCK_DIR / f"{DOMAIN_MIN + idx}.lock", os.O_CREAT | os.O_RDWR, 0o666)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                continue
-            self.next = idx + 1
-            return DOMAIN_MIN + idx, fd
-        raise RuntimeError(f"test/conftest.py: all {DOMAIN_COUNT} ROS domains ({DOMAIN_MIN}.."
-                           f"{DOMAIN_MIN + DOMAIN_COUNT - 1}) are held by other test processes "
-                           f"(lock files in {LOCK_DIR})")
-
-    @staticmethod
-    def release(fd: int) -> None:
-        os.close(fd)     # (closing the descriptor drops the flock)
-
+from ros_domains import DomainPool   # (test/ros_domains.py)
 
 _POOL = DomainPool()
 _SESSION_DOMAIN, _SESSION_LOCK = _POOL.acquire()     # held until the process ends

@@ -1,4 +1,4 @@
-"""The test suite's ROS domain pool (test/conftest.py): an id held by one process is not given to
+"""The test suite's ROS domain pool (test/ros_domains.py, used by test/conftest.py): an id held by one process is not given to
 another until released -- two test runs side by side never share a domain."""
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-import conftest
+import ros_domains
 
 HOLDER = """
 import sys
-from conftest import DomainPool
+from ros_domains import DomainPool
 pool = DomainPool()
 pool.next = {start}
 ids = [pool.acquire()[0] for _ in range({n})]
@@ -21,7 +21,7 @@ sys.stdin.read()      # hold them until the test closes stdin
 
 
 def _holder(start: int, n: int) -> tuple[subprocess.Popen, list[int]]:
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))      # (test/conftest.py)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))      # (test/ros_domains.py)
     p = subprocess.Popen([sys.executable, "-c", HOLDER.format(start=start, n=n)], env=env,
                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     return p, [int(x) for x in p.stdout.readline().split()]
@@ -46,10 +46,11 @@ def test_another_process_never_gets_a_held_domain():
 
 
 def test_this_process_holds_its_session_domain():
-    pool = conftest.DomainPool()
-    pool.next = conftest._SESSION_DOMAIN - conftest.DOMAIN_MIN
+    session = int(os.environ["ROS_DOMAIN_ID"])      # (set by test/conftest.py at import)
+    pool = ros_domains.DomainPool()
+    pool.next = session - ros_domains.DOMAIN_MIN
     got, fd = pool.acquire()
     try:
-        assert got != conftest._SESSION_DOMAIN
+        assert got != session
     finally:
         pool.release(fd)
