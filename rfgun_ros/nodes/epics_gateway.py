@@ -197,6 +197,10 @@ class EpicsGateway(ParamNode):
         if self.diag_pvs or self.alarm_pvs:
             self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.qos("diagnostics"))
         if self.param_pvs:
+            # (with the message info: the writer's source time orders the events, below)
+            self.message_info = True
+            self.param_event_ns: dict[str, int] = {}    # parameter -> source time of its last event
+            self.stale_param_events = 0
             self.create_subscription(ParameterEvent, "/parameter_events", self._on_param_event,
                                      qos_profile_parameter_events)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -255,11 +259,25 @@ class EpicsGateway(ParamNode):
                 items.append((spec.name, to_update(spec, value, self.diag_levels)))
         self.server.post(items)
 
-    def _on_param_event(self, msg: ParameterEvent) -> None:
+    def _on_param_event(self, msg: ParameterEvent, info: dict) -> None:
+        """The supervisor's parameter changes as PV updates, newest only: a reliable reader can get
+        an older event after a newer one (a sample that reached it before it had matched the
+        writer is repaired later; seen in CI: the declared set point 61.35 arrived after the
+        accepted 62.5 and took the PV back). Per parameter, an event whose DDS source time is
+        older than the last one applied is dropped (counted ``stale_param_events``)."""
         if msg.node != self.supervisor:
             return
-        self._post_params({p.name: _param_value(p.value) for p in (*msg.new_parameters, *msg.changed_parameters)
-                           if p.name in self.param_pvs})
+        src_ns = int(info.get("source_timestamp") or 0)
+        values = {}
+        for p in (*msg.new_parameters, *msg.changed_parameters):
+            if p.name not in self.param_pvs:
+                continue
+            if src_ns < self.param_event_ns.get(p.name, 0):
+                self.stale_param_events += 1
+                continue
+            self.param_event_ns[p.name] = src_ns
+            values[p.name] = _param_value(p.value)
+        self._post_params(values)
 
     def _read_parameters(self) -> None:
         """Initial values of the parameter PVs (once the supervisor's service is there)."""
@@ -335,7 +353,8 @@ class EpicsGateway(ParamNode):
         return {"counts": dict(self.server.counts), "messages": dict(self.msg_counts),
                 "outcomes": [[ok, t] for ok, t in self.server.outcomes],
                 "filters": {n: {"offered": f.offered, "posted": f.posted, "suppressed": f.suppressed,
-                                "superseded": f.superseded} for n, f in self.server.filters.items()}}
+                                "superseded": f.superseded} for n, f in self.server.filters.items()},
+                "stale_param_events": getattr(self, "stale_param_events", 0)}
 
     def _take_pending(self) -> None:
         """Take the newest sample that still waits on each topic (a paced or CPU-starved gateway

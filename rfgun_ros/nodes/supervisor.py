@@ -610,6 +610,9 @@ class Supervisor(ParamNode):
             self.manual_fresh = False
             self.get_logger().info(f"t = {self.t_ns * 1e-9:.1f} s: {self.mm.mode} from the applied valve "
                                    f"{self.act[1]:.5f}, target {self.manual.target:.5f}")
+            # the target on /diagnostics now, not at the next tick (the readback may come after
+            # this tick's status went out; a paused plant has no next tick)
+            self._status()
         cmd = self.manual.tick()
         self.manual_answer = (self.t_ns, cmd)
         self._publish_cmd(self.t_ns, cmd)

@@ -530,7 +530,10 @@ def test_puts_go_through_the_supervisor_and_only_to_writable_pvs(tmp_path, ros_e
         assert sup.get_parameter("setpoint_degC").value == 62.5
         got = cli.get("RFGUN:SP:REQ", "RFGUN:GW:LAST_REQUEST")
         assert got["RFGUN:GW:LAST_REQUEST"]["value"] == f"refused RFGUN:SP:REQ = 80.0 from {who}: {reason}"
-        assert got["RFGUN:SP:REQ"]["value"] == 62.5 and got["RFGUN:SP:REQ"]["severity"] == 0   # no WRITE alarm
+        # the PV shows the supervisor's value (a parameter event repaired late may hold it back on
+        # an older one for a moment, never for good: the gateway applies only the newest event)
+        wait_for(lambda: cli.value("RFGUN:SP:REQ") == 62.5, 10.0, "SP:REQ = the supervisor's 62.5")
+        assert cli.get("RFGUN:SP:REQ")["RFGUN:SP:REQ"]["severity"] == 0   # no WRITE alarm
         # caproto's client: the put error carries the reason itself
         out = caproto_cli(env, "caproto-put", "RFGUN:SP:REQ", "70")
         assert "ECA_PUTFAIL" in out and "setpoint_degC = 70 degC outside [58, 65] degC" in out, out

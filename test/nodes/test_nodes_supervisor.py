@@ -27,9 +27,6 @@ pytestmark = pytest.mark.integration
 
 WALL_LIMIT_S = 120.0
 S = 1_000_000_000
-#: |T_g - T_res| where the amplitude loop saturates (NOTES.md): the gun is lost beyond
-CAPTURE_RANGE_K = 0.038
-
 
 def _scenario(tmp_path: Path, duration_s: int, name: str, cw_step=None) -> Path:
     doc = {"format": "rfgun_ros/scenario/1", "name": name, "duration_s": duration_s, "control_period_s": 1.0,
@@ -284,7 +281,7 @@ def test_auto_backup_manual_auto_bumpless_during_cold_water_step(tmp_path, ros_e
     """AUTO -> BACKUP -> MANUAL -> AUTO while a cold-water step of +0.1 K hits at t = 60 s: every
     tick is answered by exactly the mode's commander, no applied valve step exceeds the drive's slew
     limit (nor any command step: bumpless), and the true T_g stays within +-10 mK of the set point
-    while a controller regulates (inside the capture range in MANUAL)."""
+    throughout."""
     n = 360
     scn = _scenario(tmp_path, n, "modes", cw_step=(60.0, 0.1))
     # the plant pauses before each request's tick (pause_at_s, set again for the next one): the
@@ -336,14 +333,9 @@ def test_auto_backup_manual_auto_bumpless_during_cold_water_step(tmp_path, ros_e
     truth = _by_stamp(bag, topics.TRUTH_T_G)
     sp = _by_stamp(bag, topics.SETPOINT)
     dev = np.array([truth[k * S] - sp[k * S] for k in range(n)])
-    # in MANUAL nobody regulates: how far T_g drifts there depends on how long the operator (this
-    # test, on wall time) stays; it must not leave the capture range. Regulated ticks (before
-    # MANUAL, and from 60 s after the return to AUTO) stay within +-10 mK.
-    manual = [i for i in range(n) if who[i] == "supervisor"]
-    hands_off = np.zeros(n, dtype=bool)
-    hands_off[manual[0]:min(n, manual[-1] + 61)] = True
-    assert np.max(np.abs(dev[~hands_off])) < 10e-3, f"max |T_g - SP| = {np.max(np.abs(dev[~hands_off])) * 1e3:.2f} mK"
-    assert np.max(np.abs(dev[hands_off])) < CAPTURE_RANGE_K, f"MANUAL: {np.max(np.abs(dev[hands_off])) * 1e3:.2f} mK"
+    # the operator's MANUAL lasts exactly 30 ticks (the pauses), so T_g is held throughout
+    # (measured 6.7 mK peak, just after the return to AUTO)
+    assert np.max(np.abs(dev)) < 10e-3, f"max |T_g - SP| = {np.max(np.abs(dev)) * 1e3:.2f} mK"
     audit = [(v["requested_by"], v["parameter"], v["value"], v["accepted"]) for _t, _l, _m, v in
              _statuses(bag, "rfgun/supervisor/audit")]
     nudge = str(results[2][0]["manual_valve"])
