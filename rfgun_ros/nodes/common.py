@@ -123,6 +123,10 @@ class ParamNode(Node):
     """A node whose parameters are declared from a spec and validated on every change."""
 
     PARAMS: dict[str, Param] = {}
+    #: the first message on each topic waits for its readers (publish); the recorder does not: its
+    #: own messages (diagnostics, flow-control progress) are superseded by the next ones, and a wait
+    #: in its callbacks would hold up the recording itself
+    WAIT_FOR_READERS = True
     done = False        # run(..., until_done=True) returns once this is True
     exit_code = 0
 
@@ -186,7 +190,7 @@ class ParamNode(Node):
         the recorder can match a node's publisher a moment after that node's first answer (the
         "first tick missing" start race, docs/faults.md)."""
         topic = pub.topic_name
-        if topic not in self._counts:
+        if topic not in self._counts and self.WAIT_FOR_READERS:
             self._wait_matched(pub)
         pub.publish(msg)
         self._counts[topic] = self._counts.get(topic, 0) + 1
@@ -231,6 +235,14 @@ class ParamNode(Node):
                 ok_want = True
             waited = time.monotonic() - t0
             if ok_want and (ok_all or waited >= FIRST_PUBLISH_WAIT_S):
+                break
+            if STOP_SIGNALS:
+                # stopping: the named readers may be gone already (nodes stop before the recorder);
+                # waiting here would hold the node in this callback past the launcher's stop wait
+                # (CI: the recorder's first /diagnostics, 5 s into a 30-tick run, waited 30 s for
+                # the stopped supervisor and gateway and was killed, its bag without a footer)
+                self.get_logger().info(f"first message on {topic}: stopping; published without waiting for "
+                                       f"{', '.join(sorted(missing)) or 'the readers'}")
                 break
             if waited >= (EXPECTED_READERS_WAIT_S if want else FIRST_PUBLISH_WAIT_S):
                 if not ok_want:
@@ -283,6 +295,10 @@ def make_executor(node=None):
     return EventsExecutor()
 
 
+#: the stop signals this process received (nodes.common.run's handlers append to it): a wait in a
+#: callback (the first message's wait for its readers) ends at once when it is not empty
+STOP_SIGNALS: list[int] = []
+
 #: at exit, the longest wall time a node waits for its readers to acknowledge what it published:
 #: in lockstep the recorder may be up to a flow-control window (100 ticks, about 1400 messages)
 #: behind, which a starved host needs seconds to take (2 s lost the last 65 ticks of /clock in a
@@ -303,7 +319,8 @@ def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = 
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
+    stop = STOP_SIGNALS
+    stop.clear()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, _frame: stop.append(signum))
     node = executor = None

@@ -39,6 +39,9 @@ _MSG_TYPE = re.compile(r"[A-Za-z][A-Za-z0-9_]*/msg/[A-Za-z][A-Za-z0-9_]*")
 
 
 class McapRecorder(ParamNode):
+    # (its first /diagnostics once waited 30 s for readers that had already stopped, in a callback:
+    # the launcher killed it, the bag had no footer; nodes.common.ParamNode.WAIT_FOR_READERS)
+    WAIT_FOR_READERS = False
     PARAMS = {
         "output": Param("", "bag file to write (.mcap); must not exist", read_only=True),
         "include": Param([".*"], "regular expressions of topics to record (any match)", regex_list),

@@ -93,3 +93,52 @@ def test_expected_readers_text():
     for bad in ("[1]", '{"/a": "x"}', "{not json", '{"/a": [1]}'):
         with pytest.raises(ConfigError, match=EXPECTED_READERS_ENV):
             expected_readers(bad)
+
+
+STOPPING = """
+from sensor_msgs.msg import Temperature
+from rfgun_ros.nodes.common import ParamNode, run
+
+class Late(ParamNode):
+    def __init__(self):
+        super().__init__("probe_pub")
+        self.pub = self.create_publisher(Temperature, "/probe", 10)
+        self.sent = False
+        self.create_timer(0.2, self.tick)
+
+    def tick(self):
+        if not self.sent:
+            self.sent = True
+            print("publishing", flush=True)
+            self.publish(self.pub, Temperature(temperature=61.35))
+
+raise SystemExit(run(Late))
+"""
+
+
+def test_a_stop_signal_ends_the_wait_for_a_named_reader(ros_env):
+    """A node waiting in a callback for a named reader that is not there (the nodes that read
+    the recorder's first /diagnostics had been stopped before it) ends at SIGINT, not after
+    EXPECTED_READERS_WAIT_S: CI lost a bag's footer when the launcher killed such a recorder."""
+    import signal
+    import time
+    from rfgun_ros.nodes.common import EXPECTED_READERS_WAIT_S
+    env = dict(ros_env, **{EXPECTED_READERS_ENV: json.dumps({"/probe": ["never_there"]})})
+    p = subprocess.Popen([sys.executable, "-c", STOPPING], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    try:
+        assert p.stdout.readline().strip() == "publishing"
+        time.sleep(1.0)
+        assert p.poll() is None
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=EXPECTED_READERS_WAIT_S + 30)
+        took = time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0, out
+    assert "first message on /probe: stopping; published without waiting for never_there" in out, out
+    assert "publishing anyway" not in out, out      # (the 30 s wait had not run out by itself)
+    assert took < EXPECTED_READERS_WAIT_S / 3, f"{took:.1f} s from SIGINT to exit"
