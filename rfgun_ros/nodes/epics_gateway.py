@@ -196,11 +196,11 @@ class EpicsGateway(ParamNode):
             self.create_timer(wake, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.diag_pvs or self.alarm_pvs:
             self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.qos("diagnostics"))
+        self.param_event_ns: dict[str, int] = {}    # parameter -> source time of its last event
+        self.stale_param_events = 0
         if self.param_pvs:
-            # (with the message info: the writer's source time orders the events, below)
+            # (with the message info: the writer's source time orders the events, _on_param_event)
             self.message_info = True
-            self.param_event_ns: dict[str, int] = {}    # parameter -> source time of its last event
-            self.stale_param_events = 0
             self.create_subscription(ParameterEvent, "/parameter_events", self._on_param_event,
                                      qos_profile_parameter_events)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -354,7 +354,7 @@ class EpicsGateway(ParamNode):
                 "outcomes": [[ok, t] for ok, t in self.server.outcomes],
                 "filters": {n: {"offered": f.offered, "posted": f.posted, "suppressed": f.suppressed,
                                 "superseded": f.superseded} for n, f in self.server.filters.items()},
-                "stale_param_events": getattr(self, "stale_param_events", 0)}
+                "stale_param_events": self.stale_param_events}
 
     def _take_pending(self) -> None:
         """Take the newest sample that still waits on each topic (a paced or CPU-starved gateway
