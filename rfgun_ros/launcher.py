@@ -19,6 +19,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -299,6 +300,15 @@ class GraphWatcher:
         # with rclpy's handler the context was shut down and spin raised ExternalShutdownException
         rclpy.init(args=["--ros-args", "-r", "__node:=rfgun_launcher"],
                    signal_handler_options=SignalHandlerOptions.NO)
+        # ... but raised only between two spins, never inside rclpy: a KeyboardInterrupt that hit
+        # rclpy's executor between entering and leaving its work tracker left it counted, and
+        # try_shutdown() then waited for it for ever (CI-like run: `rfgun sim` ignored its Ctrl-C
+        # and the test killed it after 60 s). SIGINT while watching sets a flag; spin() and
+        # trigger() raise KeyboardInterrupt from it.
+        self.interrupted = False
+        self._old_sigint = None
+        if threading.current_thread() is threading.main_thread():
+            self._old_sigint = signal.signal(signal.SIGINT, self._on_sigint)
         self.node = rclpy.create_node("rfgun_launcher")
         self.progress = {}
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.qos("diagnostics"))
@@ -308,11 +318,21 @@ class GraphWatcher:
             if st.name == "rfgun/plant_sim":
                 self.progress = {kv.key: kv.value for kv in st.values}
 
+    def _on_sigint(self, _signum, _frame) -> None:
+        self.interrupted = True
+
+    def _check_interrupt(self) -> None:
+        if self.interrupted:
+            self.interrupted = False
+            raise KeyboardInterrupt
+
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while True:
+            self._check_interrupt()
             self.rclpy.spin_once(self.node, timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
             if time.monotonic() >= end:
+                self._check_interrupt()
                 return
 
     def subscribers(self, topic: str) -> set[str]:
@@ -348,6 +368,7 @@ class GraphWatcher:
                 fut = cli.call_async(Trigger.Request())
                 retry_at = time.monotonic() + retry_s
                 while not fut.done() and time.monotonic() < min(retry_at, end):
+                    self._check_interrupt()
                     self.rclpy.spin_once(self.node, timeout_sec=0.05)
                 if fut.done():
                     return bool(fut.result().success)
@@ -359,5 +380,10 @@ class GraphWatcher:
         return self.trigger("/plant_sim/start", timeout_s)
 
     def close(self) -> None:
+        """Destroy the node, shut rclpy down and give SIGINT back to Python (a Ctrl-C while the
+        nodes are stopped then interrupts the stop, as before the watcher)."""
         self.node.destroy_node()
         self.rclpy.try_shutdown()
+        if self._old_sigint is not None:
+            signal.signal(signal.SIGINT, self._old_sigint)
+            self._old_sigint = None

@@ -322,6 +322,7 @@ def run_replay(args) -> int:
     finally:
         if watcher is not None:
             watcher.close()
+            interrupted = interrupted or watcher.interrupted     # (a Ctrl-C after the last spin)
         launcher.stop_recorder_last(out)
     wall = time.monotonic() - t0
     launcher.report_died("rfgun replay", failed)

@@ -250,6 +250,7 @@ def run_sim(args) -> int:
     finally:
         if watcher is not None:
             watcher.close()
+            interrupted = interrupted or watcher.interrupted     # (a Ctrl-C after the last spin)
         launcher.stop_recorder_last(bag)
     wall = time.monotonic() - t0
     launcher.report_died("rfgun sim", failed)

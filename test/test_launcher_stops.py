@@ -7,6 +7,8 @@ SIGTERM, and ``rfgun sim`` / ``rfgun replay`` print each such node with the end 
 """
 from __future__ import annotations
 
+import subprocess
+import sys
 import textwrap
 import time
 
@@ -79,3 +81,29 @@ def test_a_node_that_stops_on_sigint_is_not_reported(tmp_path, ros_env, monkeypa
     assert "Thread 0x" not in log and "Current thread" not in log
     assert la.report_unclean_stops("rfgun sim") == []
     assert capsys.readouterr().err == ""
+
+
+WATCHER = """
+import os, signal, threading, traceback
+from rfgun_ros.launcher import GraphWatcher
+w = GraphWatcher()
+threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()
+try:
+    w.spin(10.0)
+    print("not interrupted")
+except KeyboardInterrupt:
+    print("raised in", traceback.extract_tb(__import__("sys").exc_info()[2])[-1].name)
+w.close()
+print("restored", signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+"""
+
+
+def test_ctrl_c_while_watching_is_raised_between_spins_not_inside_rclpy(ros_env):
+    """The launcher's watcher defers SIGINT to a flag and raises KeyboardInterrupt from its own
+    check between two rclpy spins (a KeyboardInterrupt inside rclpy's executor could leave its
+    work tracker counted, and rclpy's shutdown then waited for ever: `rfgun sim` ignored a
+    Ctrl-C); after close() Python's own handler is back."""
+    res = subprocess.run([sys.executable, "-c", WATCHER], env=ros_env, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "raised in _check_interrupt" in res.stdout, res.stdout + res.stderr
+    assert "restored True" in res.stdout, res.stdout
