@@ -337,6 +337,8 @@ class PlantSim(ParamNode):
         self._publish_tick()   # real time: the wall clock starts once tick 0 is answered (warm-up)
 
     def _start_wall_clock(self) -> None:
+        self.get_logger().info(f"tick 0 answered after {time.monotonic() - self.t_wall0:.2f} s wall: the wall "
+                               f"clock runs ({self.p('rate_factor'):g} plant s per wall s)")
         period = self.scenario.control_period_s / self.p("rate_factor") / self.substeps
         self.rt_timer = self.create_timer(period, self._on_rt_substep if self.substeps > 1 else self._on_rt_tick)
 
