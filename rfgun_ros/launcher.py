@@ -198,6 +198,14 @@ class Launcher:
             print(f"{prog}: node {p.name} died (exit code {p.proc.returncode}); last lines of {p.log_path}:\n"
                   f"{self.tail(p)}", file=sys.stderr)
 
+    def logged(self, name: str, text: str) -> bool:
+        """Whether node ``name``'s log holds ``text`` (a line a drill or a test waits for)."""
+        p = next(p for p in self.procs if p.name == name)
+        try:
+            return text in p.log_path.read_text(errors="replace")
+        except OSError:
+            return False
+
     def tail(self, p: NodeProcess, lines: int = 15) -> str:
         try:
             text = p.log_path.read_text(errors="replace").splitlines()

@@ -51,7 +51,7 @@ def _run_one(tmp_path, ros_env, stuck: int, monkeypatch) -> tuple[Launcher, str]
     try:
         deadline = 60.0
         end = time.monotonic() + deadline
-        while b"up" not in p.log_path.read_bytes():
+        while not la.logged("hanger", "]: up"):
             assert p.proc.poll() is None, f"the node died at start:\n{la.tail(p)}"
             assert time.monotonic() < end, f"the node did not come up within {deadline} s:\n{la.tail(p)}"
             time.sleep(0.1)

@@ -143,6 +143,9 @@ class ParamNode(Node):
         if errors:
             raise ConfigError("; ".join(errors))
         self.add_on_set_parameters_callback(self._on_set)
+        # the hook once the values are set (an on-set callback runs before: p() there gave the old
+        # value, and a PID gain change took effect one change late)
+        self.add_post_set_parameters_callback(lambda params: self.on_params_changed([p.name for p in params]))
         self._counts: dict[str, int] = {}
         self._stamps: dict[str, StampLog] = {}
         self._expected_readers = expected_readers(os.environ.get(EXPECTED_READERS_ENV))
@@ -170,7 +173,6 @@ class ParamNode(Node):
         if err:
             self.get_logger().warning(f"refused: {err}")
             return SetParametersResult(successful=False, reason=err)
-        self.on_params_changed([p.name for p in params])
         return SetParametersResult(successful=True)
 
     def validate_request(self, params) -> str | None:
@@ -178,7 +180,7 @@ class ParamNode(Node):
         return None
 
     def on_params_changed(self, names: list[str]) -> None:
-        """Hook: re-read changed parameters (they are already validated)."""
+        """Hook: re-read changed parameters (validated and set: ``p()`` gives the new values)."""
 
     # ---- publish counting (the recorder test compares bag counts with these) ----------------
     def publish(self, pub, msg) -> None:

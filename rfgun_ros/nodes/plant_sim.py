@@ -217,6 +217,7 @@ class PlantSim(ParamNode):
         if err:
             raise ConfigError(err)
         self.paused = False
+        self.pause_at_s = self.p("pause_at_s")   # (read once per change, not per tick)
         self.pause_consumed = -1.0      # the pause_at_s value the run has paused at
         self.current = None           # Measurement of the tick being answered
         self.ans = TickAnswers((VALVE, POWER, SETPOINT))   # the answers of that tick, tied by stamp
@@ -288,6 +289,10 @@ class PlantSim(ParamNode):
             if prm.name == "pause_at_s":
                 return self._pause_error(prm.value)
         return None
+
+    def on_params_changed(self, names: list[str]) -> None:
+        if "pause_at_s" in names:
+            self.pause_at_s = self.p("pause_at_s")
 
     # ---- start -------------------------------------------------------------------------------
     def _on_start(self, request, response):
@@ -513,7 +518,7 @@ class PlantSim(ParamNode):
         """Publish the next tick, or wait (``_on_progress``) until the recorder is within the window:
         no reader or writer history can then overflow, however slow the recorder is. At
         ``pause_at_s``: nothing until ~/start (``_on_start``)."""
-        pause = self.p("pause_at_s")
+        pause = self.pause_at_s
         if pause > 0 and pause != self.pause_consumed and self._t_ns() >= topics.seconds_to_ns(pause):
             if not self.paused:
                 self.paused = True

@@ -452,8 +452,8 @@ def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
     try:
         _wait_recorder_ready(probe, "pid_controller")
         probe.start_plant()
-        probe.wait_for(lambda: f"paused before tick {killed_at} " in (tmp_path / "plant_sim.log").read_text(),
-                       60.0, f"the pause before tick {killed_at}")
+        probe.wait_for(lambda: la.logged("plant_sim", f"paused before tick {killed_at} "), 60.0,
+                       f"the pause before tick {killed_at}")
         llrf = next(p for p in la.procs if p.name == "llrf_emulator")
         llrf.stopped = True
         llrf.proc.send_signal(signal.SIGKILL)

@@ -201,9 +201,8 @@ def test_link_cuts_controller_and_recorder_hosts(lab, ros_env, tmp_path):
         g.start_plant()
         # the cuts are timed from the real-time clock's start: tick 0 is answered first (the
         # warm-up; a tick-0 sample skipped as stale by the controller is re-sent after 5 s)
-        plant_log = tmp_path / "run" / "plant_sim.log"
         end = time.monotonic() + 60.0
-        while "the wall clock runs" not in plant_log.read_text(errors="replace"):
+        while not g.launcher.logged("plant_sim", "the wall clock runs"):
             assert time.monotonic() < end, "tick 0 was not answered within 60 s:\n" + g.tails()
             time.sleep(0.05)
         t0 = time.monotonic()

@@ -69,3 +69,32 @@ def test_fault_window_specs_parse_and_name_the_bad_entry():
     assert check("9:3") == "solver_faults entry '9:3': expected 0 <= start_s < end_s (s)"
     assert check("a:b") == "solver_faults entry 'a:b': start_s/end_s must be numbers in s"
     assert check("1:inf") == "solver_faults entry '1:inf': expected 0 <= start_s < end_s (s)"
+
+
+def test_the_change_hook_sees_the_new_values(ros_env):
+    """ParamNode.on_params_changed runs after the values are set (it ran in the on-set callback,
+    where p() still gave the old value: a PID gain change took effect one change late); a refused
+    change does not call it."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rfgun_ros.nodes.common import Param, ParamNode, positive
+
+    seen: list[float] = []
+
+    class Hooked(ParamNode):
+        PARAMS = {"gain_per_K": Param(1.0, "a gain, 1/K", positive)}
+
+        def on_params_changed(self, names) -> None:
+            seen.append(self.p("gain_per_K"))
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    try:
+        node = Hooked("hooked", context=ctx)
+        assert node.set_parameters([Parameter("gain_per_K", value=2.0)])[0].successful
+        assert not node.set_parameters([Parameter("gain_per_K", value=-1.0)])[0].successful
+        assert node.set_parameters([Parameter("gain_per_K", value=3.0)])[0].successful
+        assert seen == [2.0, 3.0]
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)

@@ -289,13 +289,12 @@ def test_auto_backup_manual_auto_bumpless_during_cold_water_step(tmp_path, ros_e
     la, bag = _graph(tmp_path, ros_env, scn, "AUTO", plant_extra={"pause_at_s": 40.0})
     op = Operator(ros_env)
     results = []
-    plant_log = tmp_path / "plant_sim.log"
     try:
         op.ready(la)
         op.start_plant()
         for t_s, req, next_pause_s in ((40, {"mode": "BACKUP"}, 100), (100, {"mode": "MANUAL"}, 101),
                                        (101, {"manual_valve": None}, 130), (130, {"mode": "AUTO"}, -1)):
-            op.wait_for(lambda t_s=t_s: f"paused before tick {t_s} " in plant_log.read_text(), 60.0,
+            op.wait_for(lambda t_s=t_s: la.logged("plant_sim", f"paused before tick {t_s} "), 60.0,
                         f"the pause before t = {t_s} s")
             if req.get("manual_valve", 0) is None:
                 # the operator nudges the valve by +0.0005 from the supervisor's MANUAL target
@@ -358,11 +357,10 @@ def test_mpc_killed_falls_back_to_pid_within_one_period(tmp_path, ros_env):
     # however far a fast graph runs ahead of this test's view of it
     la, bag = _graph(tmp_path, ros_env, scn, "AUTO", {"controller_timeout_s": 1.0}, {"pause_at_s": 50.0})
     op = Operator(ros_env)
-    plant_log = tmp_path / "plant_sim.log"
     try:
         op.ready(la)
         op.start_plant()
-        op.wait_for(lambda: "paused before tick 50" in plant_log.read_text(), 60.0, "the pause before tick 50")
+        op.wait_for(lambda: la.logged("plant_sim", "paused before tick 50 "), 60.0, "the pause before tick 50")
         assert op.t_ns <= 49 * S
         mpc = next(p for p in la.procs if p.name == "mpc_controller")
         mpc.stopped = True
