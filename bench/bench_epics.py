@@ -13,11 +13,14 @@
    ``--client-nice`` (19; each in its own session, whose scheduling group gets that nice value
    too), so that the clients' own CPU on this one host does not count as the gateway's; the row
    "clients at nice 0" shows the same clients competing with the loop at its own priority (what
-   clients on the loop's host would cost). Then the same with one of the clients stalled (it
+   clients on the loop's host would cost). ``--client-nice idle``: the clients under the SCHED_IDLE
+   policy instead (they get only CPU time that no other task wants, and a waking loop process
+   always preempts them: the closest this one host comes to clients on other machines), with a
+   row of the same clients at nice 19 for comparison. Then the same with one of the clients stalled (it
    stops reading its socket for good: the server's send buffer to it fills up).
 
     .venv/bin/python bench/bench_epics.py [--ticks 2000] [--repeats 3] [--clients 10] [--stalled-repeats 2]
-                                          [--client-nice 19] [--gateway-nice 10]
+                                          [--client-nice 19|idle] [--gateway-nice 10]
 
 CA traffic on 127.0.0.1 only (EPICS_CA_ADDR_LIST, EPICS_CA_AUTO_ADDR_LIST=NO,
 EPICS_CAS_INTF_ADDR_LIST), ports chosen free at start; every process started here is stopped
@@ -123,11 +126,20 @@ class Procs:
 
 def _nice_session(nice: int) -> None:
     """In the child, after setsid: nice value of the process and of its new session's scheduling
-    group (with CONFIG_SCHED_AUTOGROUP, nice alone only ranks tasks within one session)."""
-    os.nice(nice)
+    group (with CONFIG_SCHED_AUTOGROUP, nice alone only ranks tasks within one session).
+    ``nice`` = IDLE: the SCHED_IDLE policy (runs only on CPU that no other task wants; a waking
+    task of the normal policy always preempts it) in a session group at nice 19."""
+    idle = nice == IDLE
+    os.nice(19 if idle else nice)
+    if idle:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     group = Path("/proc/self/autogroup")
     if group.exists():
-        group.write_text(f"{nice}\n")
+        group.write_text(f"{19 if idle else nice}\n")
+
+
+#: client "nice" value meaning the SCHED_IDLE policy (``--client-nice idle``)
+IDLE = 99
 
 
 def node(module):
@@ -340,8 +352,9 @@ def main(argv=None) -> int:
     ap.add_argument("--latency-repeats", type=int, default=1)
     ap.add_argument("--stalled-repeats", type=int, default=2,
                     help="pairs of runs: 0 clients vs clients-1 + one client that stops reading")
-    ap.add_argument("--client-nice", type=int, default=19,
-                    help="nice value of the CA clients (stand-ins for control-room hosts); 0 = the loop's")
+    ap.add_argument("--client-nice", type=lambda v: IDLE if v == "idle" else int(v), default=19,
+                    help="nice value of the CA clients (stand-ins for control-room hosts); 0 = the loop's; "
+                    "'idle' = the SCHED_IDLE policy (CPU that the loop leaves unused)")
     ap.add_argument("--gateway-nice", type=int, default=10, help="the gateway's nice parameter")
     ap.add_argument("--no-nice0-clients", action="store_true",
                     help="skip the runs with the clients at nice 0 (the loop's priority)")
@@ -378,6 +391,8 @@ def main(argv=None) -> int:
                main_k: (a.clients, True, 0, a.client_nice)}
         if not a.no_nice0_clients and a.client_nice != 0:
             cfg[f"gateway + {a.clients} clients at nice 0"] = (a.clients, True, 0, 0)
+        if a.client_nice == IDLE:
+            cfg[f"gateway + {a.clients} clients at nice 19"] = (a.clients, True, 0, 19)
         if a.stalled_repeats:
             cfg[f"gateway + {a.clients - 1} clients + 1 stalled"] = (a.clients - 1, True, 1, a.client_nice)
         runs = {k: [] for k in cfg}
@@ -392,7 +407,7 @@ def main(argv=None) -> int:
         med = {k: tuple(statistics.median(x[i] for x in v) for i in range(4)) for k, v in runs.items() if v}
         print(f"lockstep tick time ({a.ticks} ticks, MPC, PV rate limit "
               f"{'as shipped' if a.max_rate_hz is None else f'{a.max_rate_hz:g} Hz'}; gateway nice "
-              f"{a.gateway_nice}, clients nice {a.client_nice} unless said; medians of {a.repeats} interleaved "
+              f"{a.gateway_nice}, clients {'SCHED_IDLE' if a.client_nice == IDLE else f'nice {a.client_nice}'} unless said; medians of {a.repeats} interleaved "
               "runs): wall per tick; CPU per tick of the loop (plant + LLRF + MPC + supervisor processes); "
               "CPU per tick of the gateway; of the CA clients")
         ref = med["gateway + 0 clients"]

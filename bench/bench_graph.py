@@ -5,10 +5,15 @@ with the supervisor in the loop, against baselines in the same run, interleaved 
 (the machine is shared: only ratios within one run mean something):
 
 * ``shipped``: the nodes as shipped (rclpy's EventsExecutor, rfgun_ros.nodes.common.make_executor;
-  the supervisor sends each tick's set point ahead, parameter ``setpoint_ahead``);
+  the supervisor sends each tick's set point ahead, parameter ``setpoint_ahead``; the recorder at
+  nice 10, parameter ``mcap_recorder.nice``);
 * ``before``: the graph as before 2026-12-20: ``RFGUN_EXECUTOR=single`` (rclpy's
-  SingleThreadedExecutor) and ``supervisor.setpoint_ahead=false`` (151x measured so on 2026-12-19);
-* ``events_only``: the EventsExecutor, set point not ahead (what each change gives);
+  SingleThreadedExecutor), ``supervisor.setpoint_ahead=false`` and the recorder at nice 0 (151x
+  measured so on 2026-12-19);
+* ``events_only``: the EventsExecutor, set point not ahead, recorder nice 0 (what each change gives);
+* ``recorder_nice0``: shipped, but the recorder at the loop's priority (``mcap_recorder.nice=0``);
+* ``tree``: shipped settings, the code of another source tree (``--tree DIR``, e.g. a ``git
+  worktree`` of an older commit; its own defaults): two versions of the code in one run;
 * ``inprocess``: the same ticks in one process without messaging (rfgun_ros.loop.run_closed_loop).
 
 Where the time goes: the CPU time of every node process per tick (from the nodes' stats files,
@@ -16,6 +21,7 @@ start-up included) and the messages each published per tick. Prints one JSON doc
 load average (os.getloadavg) before each run says how loaded the machine was.
 
     .venv/bin/python bench/bench_graph.py [--controller pid|mpc] [--hours 1] [--rounds 2]
+        [--variants shipped recorder_nice0 tree ...] [--tree /path/to/older/checkout]
 """
 from __future__ import annotations
 
@@ -38,12 +44,19 @@ from rfgun_ros.loop import run_closed_loop
 from rfgun_ros.scenario import load_scenario, resolve_scenario_path
 
 
-VARIANTS = {"shipped": ("events", True), "before": ("single", False), "events_only": ("events", False)}
+#: variant: (executor, supervisor.setpoint_ahead, recorder nice)
+VARIANTS = {"shipped": ("events", True, 10), "before": ("single", False, 0), "events_only": ("events", False, 0),
+            "recorder_nice0": ("events", True, 0), "tree": ("events", True, None)}
+#: variant ``tree``: the shipped settings run from another source tree (``--tree``, e.g. a
+#: ``git worktree`` of an older commit), to compare two versions of the code in one run
+TREE = [""]
 
 
 def _graph(scn: Path, run: Path, controller: str, variant: str) -> dict:
-    executor, ahead = VARIANTS[variant]
+    executor, ahead, nice = VARIANTS[variant]
     env = dict(os.environ)
+    if variant == "tree":
+        env["PYTHONPATH"] = TREE[0]     # ahead of the editable install's finder (a meta path hook)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 50)
     env["RFGUN_EXECUTOR"] = executor
@@ -51,7 +64,8 @@ def _graph(scn: Path, run: Path, controller: str, variant: str) -> dict:
     t0 = time.monotonic()
     res = subprocess.run([sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", controller,
                           "--run-dir", str(run), "--no-plot", "--metrics-json", str(run / "m.json"),
-                          "--param", f"supervisor.setpoint_ahead={str(ahead).lower()}"],
+                          "--param", f"supervisor.setpoint_ahead={str(ahead).lower()}",
+                          *(["--param", f"mcap_recorder.nice={nice}"] if nice is not None else [])],
                          env=env, capture_output=True, text=True)
     total = time.monotonic() - t0
     if res.returncode != 0:
@@ -80,7 +94,11 @@ def main() -> int:
     ap.add_argument("--hours", type=float, default=1.0, help="plant hours of the default scenario to run")
     ap.add_argument("--rounds", type=int, default=2, help="interleaved rounds of every variant")
     ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    ap.add_argument("--tree", default="", help="source tree of the variant 'tree' (e.g. a git worktree)")
     a = ap.parse_args()
+    if "tree" in a.variants and not (Path(a.tree) / "rfgun_ros" / "cli.py").is_file():
+        ap.error(f"--tree {a.tree!r}: not a source tree of rfgun_ros (needed by the variant 'tree')")
+    TREE[0] = a.tree
     tmp = Path(tempfile.mkdtemp(prefix="bench_graph_"))
     doc = yaml.safe_load(resolve_scenario_path("default").read_text(encoding="utf-8"))
     doc["duration_s"] = int(a.hours * 3600)

@@ -294,6 +294,12 @@ mcap_recorder:
     # publish the recorded /clock on /rfgun/recorder/progress every this many /clock messages (the
     # plant's lockstep flow control; 0 = never)
     progress_every_ticks: 10
+    # CPU scheduling priority of the recorder's process, nice 0..19 (0 = unchanged): lower than the
+    # control loop's, so that on a shared host the tick's critical path (plant, LLRF, controller)
+    # gets the CPU first; the recorder is off that path (lockstep: flow control waits for it; real
+    # time: KEEP_ALL readers queue for it). Measured on 2 cores: the lockstep graph 1.15x faster
+    # (docs/speed.md) [read-only]
+    nice: 10
     # wall s slept before each write: emulates a slow disk (stress tests and drills only; 0 in
     # operation)
     write_delay_s: 0.0

@@ -116,7 +116,7 @@ def lower_priority(nice: int, *, proc: Path = Path("/proc")) -> str:
         return text + " (no session scheduling groups on this kernel)"
     if os.getsid(0) != os.getpid():
         return text + ("; the session's scheduling group is shared with other processes and left as it is "
-                       "(start the gateway in its own session, e.g. with setsid, for the full effect)")
+                       "(start the process in its own session, e.g. with setsid, for the full effect)")
     try:
         old = int(group.read_text().split()[-1])
         group.write_text(f"{nice}\n")

@@ -76,6 +76,12 @@ def nonneg(v) -> str | None:
     return None if isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 else "expected a number >= 0"
 
 
+def nice_value(v) -> str | None:
+    """A process nice value for ``rfgun_ros.bridge.pacing.lower_priority`` (0 = unchanged)."""
+    return None if isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 19 else \
+        "expected a nice value 0..19 (0 = unchanged)"
+
+
 def fraction(v) -> str | None:
     return None if isinstance(v, (int, float)) and 0.0 <= v <= 1.0 else "expected a fraction in [0, 1]"
 

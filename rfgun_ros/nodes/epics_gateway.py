@@ -47,7 +47,7 @@ from rfgun_ros.bridge.pacing import Pacer, lower_priority, restore_priority, top
 from rfgun_ros.bridge.signal_map import (DiagnosticSource, PvSpec, diagnostic_value,
                                          load_signal_map, message_value, to_update)
 from rfgun_ros.errors import ConfigError
-from rfgun_ros.nodes.common import ERROR, OK, WARN, Param, ParamNode, positive, run
+from rfgun_ros.nodes.common import ERROR, OK, WARN, Param, ParamNode, nice_value, positive, run
 
 DEFAULT_INTERFACE = "127.0.0.1"
 
@@ -58,11 +58,6 @@ def _port(v) -> str | None:
 
 def _beacon_port(v) -> str | None:
     return None if v == 0 else check_port(v)
-
-
-def _nice(v) -> str | None:
-    return None if isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 19 else \
-        "expected a nice value 0..19 (0 = unchanged)"
 
 
 class PacedGroup(ReentrantCallbackGroup):
@@ -120,7 +115,7 @@ class EpicsGateway(ParamNode):
         "stats_file": Param("", "write publish and update counts here (JSON) at exit"),
         "nice": Param(10, "CPU scheduling priority of the gateway's process, nice 0..19 (0 = unchanged): "
                       "higher than the control loop's so that the loop always gets the CPU first on a shared "
-                      "host (docs/control_system.md)", _nice, read_only=True),
+                      "host (docs/control_system.md)", nice_value, read_only=True),
     }
 
     def __init__(self):

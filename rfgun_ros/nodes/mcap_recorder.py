@@ -31,7 +31,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from rfgun_ros.bag import BagWriteError, BagWriter, qos_profiles_yaml
 from rfgun_ros.bag.verify import cdr_stamp_ns
 from rfgun_ros.errors import BagError, ConfigError
-from rfgun_ros.nodes.common import ERROR, OK, Param, ParamNode, nonneg, positive, regex_list, run
+from rfgun_ros.bridge.pacing import lower_priority
+from rfgun_ros.nodes.common import ERROR, OK, Param, ParamNode, nice_value, nonneg, positive, regex_list, run
 
 #: most messages one subscription callback takes from the queues (see McapRecorder._drain)
 DRAIN_MAX = 1000
@@ -56,6 +57,11 @@ class McapRecorder(ParamNode):
         "progress_every_ticks": Param(10, "publish the recorded /clock on /rfgun/recorder/progress every this "
                                       "many /clock messages (the plant's lockstep flow control; 0 = never)",
                                       lambda v: None if isinstance(v, int) and v >= 0 else "expected an integer >= 0"),
+        "nice": Param(10, "CPU scheduling priority of the recorder's process, nice 0..19 (0 = unchanged): "
+                      "lower than the control loop's, so that on a shared host the tick's critical path "
+                      "(plant, LLRF, controller) gets the CPU first; the recorder is off that path (lockstep: "
+                      "flow control waits for it; real time: KEEP_ALL readers queue for it). Measured on "
+                      "2 cores: the lockstep graph 1.15x faster (docs/speed.md)", nice_value, read_only=True),
         "write_delay_s": Param(0.0, "wall s slept before each write: emulates a slow disk (stress tests and "
                                "drills only; 0 in operation)", nonneg),
     }
@@ -86,7 +92,9 @@ class McapRecorder(ParamNode):
         self.create_timer(self.p("discovery_period_s"), self._discover, clock=self.wall)
         self.create_timer(self.p("diagnostics_period_s"), self._diag, clock=self.wall)
         self._discover()
-        self.get_logger().info(f"recording to {out}")
+        # last: start-up at the normal priority, then every thread (DDS included) niced; threads
+        # started later inherit it
+        self.get_logger().info(f"recording to {out}; {lower_priority(self.p('nice'))}")
 
     def _wanted(self, name: str) -> bool:
         inc = any(re.search(p, name) for p in self.p("include"))

@@ -5,9 +5,10 @@ spinning processes and the recorder slowed to 0.5 ms per message (``write_delay_
 disk), so it cannot keep up with the graph.
 
 * Old settings (recorder reader KEEP_LAST 1000/100 via ``RFGUN_LEGACY_RECORDER_QOS=1``, no flow
-  control ``recorder_window_ticks=0``): messages are lost, and ``rfgun sim`` says so -- one error
+  control ``recorder_window_ticks=0``, recorder at nice 0): messages are lost, and ``rfgun sim`` says so -- one error
   line per topic naming counts and missing stamps, exit code 1 -- and its summary prints no NaN.
-* New settings (rfgun sim's defaults: KEEP_ALL reader, flow control window of 100 ticks): the bag
+* New settings (rfgun sim's defaults: KEEP_ALL reader, flow control window of 100 ticks, the
+  recorder at nice 10 below the two spinning processes): the bag
   holds exactly what every publisher counted, per topic and stamp, and the plant waited for the
   recorder (its stats count the waits).
 """
@@ -65,7 +66,9 @@ def _stats_files(run_dir: Path):
 def test_old_settings_lose_messages_and_say_so(tmp_path, ros_env):
     env = dict(ros_env, RFGUN_LEGACY_RECORDER_QOS="1")
     run_dir = tmp_path / "old"
-    res = _sim(env, run_dir, "--param", "plant_sim.recorder_window_ticks=0")
+    # (and the recorder at the loop's priority, as before its ``nice`` parameter: at nice 10 against
+    # the two spinning processes it only loses more, in a longer run)
+    res = _sim(env, run_dir, "--param", "plant_sim.recorder_window_ticks=0", "--param", "mcap_recorder.nice=0")
     assert res.returncode == 1, res.stdout + res.stderr
     published = published_from_stats(_stats_files(run_dir), skip_nodes=["mcap_recorder"])
     recorded = bag_stamps(run_dir / "run.mcap")
@@ -102,4 +105,7 @@ def test_new_settings_record_every_message(tmp_path, ros_env):
     plant = json.loads((run_dir / "plant_sim.stats.json").read_text())
     # the recorder could not keep up: the plant waited for it (flow control), nothing was dropped
     assert plant["flow_control"]["recorder_waits"] > 0
+    # ... at the shipped priority below the loop's, every thread and its own session's group
+    log = (run_dir / "mcap_recorder.log").read_text()
+    assert "nice 10 on" in log and "own session's scheduling group" in log and "nice 10)" in log, log[-2000:]
     assert "error" not in res.stderr
