@@ -27,6 +27,7 @@ from rfgun_ros import topics
 from rfgun_ros.launcher import Launcher, ros_environment, write_params
 from rfgun_ros.nodes.plant_sim import parse_sensor_every
 from rfgun_ros.scenario import load_scenario
+from rfgun_ros.sim_cli import RECORDER_WINDOW_TICKS
 
 NODES = ("mcap_recorder", "llrf_emulator", "pid_controller", "mpc_controller", "supervisor", "plant_sim")
 
@@ -42,8 +43,11 @@ def run(tmp: Path, scenario: str, controller: str, sampled: bool, rate: float, j
     bag = tmp / "run.mcap"
     timing = "sampled" if sampled else "lockstep"
     ctrl = {"use_sim_time": True, "initial_state": "inactive", "timing": timing}
+    # lockstep: flow control against the recorder as rfgun sim has it (else a recorder that falls
+    # more than the writers' 1000-sample history behind loses ticks)
     plant = {"scenario": scenario, "autostart": True, "linger_s": 3.0, "stats_file": str(tmp / "plant.json"),
-             "controller_node": ",".join(topics.COMMANDERS), "integration_step_s": step_s}
+             "controller_node": ",".join(topics.COMMANDERS), "integration_step_s": step_s,
+             "recorder_window_ticks": 0 if sampled else RECORDER_WINDOW_TICKS}
     sup = {"scenario": scenario, "mode": "AUTO" if controller == "mpc" else "BACKUP"}
     if sampled:
         plant.update({"mode": "realtime", "rate_factor": rate, "command_timing": "latest",

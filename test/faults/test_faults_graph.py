@@ -27,6 +27,7 @@ from rfgun_ros.bag import bag_info, read_messages
 from rfgun_ros.launcher import Launcher, recorder_links, write_params
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP, PlantRunner
 from rfgun_ros.scenario import load_scenario
+from rfgun_ros.sim_cli import RECORDER_WINDOW_TICKS
 
 pytestmark = pytest.mark.integration
 
@@ -114,8 +115,10 @@ def _graph(tmp_path, ros_env, scn: Path, plant_extra: dict, controller: str | No
         "llrf_emulator": {"scenario": str(scn), "use_sim_time": True, "stats_file": str(tmp_path / "llrf.json")},
         # linger 3 s: the recorder gets the last ticks before the plant's writers go away (after a
         # SIGKILL in the graph the recorder can lag a few dozen ticks behind)
+        # flow control against the recorder as rfgun sim has it (lockstep: the recorder, below the
+        # loop's priority, is never more than a window behind; the 24 h soak needs it)
         "plant_sim": {"scenario": str(scn), "autostart": False, "stats_file": str(tmp_path / "plant.json"),
-                      "linger_s": 3.0, **plant_extra},
+                      "linger_s": 3.0, "recorder_window_ticks": RECORDER_WINDOW_TICKS, **plant_extra},
     }
     if controller:
         params[controller] = {"use_sim_time": True, "stats_file": str(tmp_path / "controller.json"),
