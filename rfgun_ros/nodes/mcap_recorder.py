@@ -61,7 +61,8 @@ class McapRecorder(ParamNode):
                       "lower than the control loop's, so that on a shared host the tick's critical path "
                       "(plant, LLRF, controller) gets the CPU first; the recorder is off that path (lockstep: "
                       "flow control waits for it; real time: KEEP_ALL readers queue for it). Measured on "
-                      "2 cores: the lockstep graph 1.15x faster (docs/speed.md)", nice_value, read_only=True),
+                      "2 cores, lockstep graph: 1.15-1.45x faster in 4 of 5 interleaved comparisons, 0.95x "
+                      "in one (docs/speed.md)", nice_value, read_only=True),
         "write_delay_s": Param(0.0, "wall s slept before each write: emulates a slow disk (stress tests and "
                                "drills only; 0 in operation)", nonneg),
     }

@@ -273,9 +273,11 @@ def test_mpc_ff_on_topics_equals_in_process_loop(tmp_path, ros_env):
     # moves of at most max_move_per_step may exceed it by the solver tolerance)
     np.testing.assert_allclose(s.valve_command, ref.valve, rtol=0, atol=1e-6)
     assert np.max(np.abs(s.t_g_true - s.setpoint)) < 10e-3        # inside the band through both steps
+    # (by the diagnostics' own stamp, the tick they report: the log time is the recorder's clock
+    # at receipt, and the recorder, below the loop's priority, may write a tick 100 ticks late)
     fed = [float(v["feedforward_cavity_power_W"])
-           for _topic, _type, t_ns, msg in read_messages(str(run / "run.mcap"), topics=[topics.DIAGNOSTICS])
+           for _topic, _type, _log_ns, msg in read_messages(str(run / "run.mcap"), topics=[topics.DIAGNOSTICS])
            for st in msg.status if st.name == "rfgun/mpc_controller"
            for v in [{kv.key: kv.value for kv in st.values}]
-           if "feedforward_cavity_power_W" in v and t_ns > 200e9]
+           if "feedforward_cavity_power_W" in v and topics.stamp_to_ns(msg.header.stamp) > 200e9]
     assert fed and all(abs(p - 30500.0) < 50.0 for p in fed), fed
