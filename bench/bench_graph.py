@@ -47,16 +47,15 @@ from rfgun_ros.scenario import load_scenario, resolve_scenario_path
 #: variant: (executor, supervisor.setpoint_ahead, recorder nice)
 VARIANTS = {"shipped": ("events", True, 10), "before": ("single", False, 0), "events_only": ("events", False, 0),
             "recorder_nice0": ("events", True, 0), "tree": ("events", True, None)}
-#: variant ``tree``: the shipped settings run from another source tree (``--tree``, e.g. a
-#: ``git worktree`` of an older commit), to compare two versions of the code in one run
-TREE = [""]
 
 
-def _graph(scn: Path, run: Path, controller: str, variant: str) -> dict:
+def _graph(scn: Path, run: Path, controller: str, variant: str, tree: str = "") -> dict:
+    """One ``rfgun sim`` run of ``variant``; ``tree``: the source tree of the variant ``tree`` (the
+    shipped settings, the code of another checkout, e.g. a ``git worktree`` of an older commit)."""
     executor, ahead, nice = VARIANTS[variant]
     env = dict(os.environ)
     if variant == "tree":
-        env["PYTHONPATH"] = TREE[0]     # ahead of the editable install's finder (a meta path hook)
+        env["PYTHONPATH"] = tree     # ahead of the editable install's finder (a meta path hook)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 50)
     env["RFGUN_EXECUTOR"] = executor
@@ -98,7 +97,6 @@ def main() -> int:
     a = ap.parse_args()
     if "tree" in a.variants and not (Path(a.tree) / "rfgun_ros" / "cli.py").is_file():
         ap.error(f"--tree {a.tree!r}: not a source tree of rfgun_ros (needed by the variant 'tree')")
-    TREE[0] = a.tree
     tmp = Path(tempfile.mkdtemp(prefix="bench_graph_"))
     doc = yaml.safe_load(resolve_scenario_path("default").read_text(encoding="utf-8"))
     doc["duration_s"] = int(a.hours * 3600)
@@ -108,7 +106,7 @@ def main() -> int:
     runs: dict[str, list] = {**{v: [] for v in a.variants}, "inprocess": []}
     for r in range(a.rounds):
         for ex in a.variants:
-            runs[ex].append(_graph(scn, tmp / f"{ex}_{r}", a.controller, ex))
+            runs[ex].append(_graph(scn, tmp / f"{ex}_{r}", a.controller, ex, a.tree))
             print(f"round {r}: {ex} {runs[ex][-1]['rtf']}x (load {runs[ex][-1]['load_avg_1min_before']})",
                   file=sys.stderr, flush=True)
         ctrl = MpcController(load_mpc_config(), sc.model_params()) if a.controller == "mpc" \
