@@ -31,7 +31,7 @@ from rfgun_ros.errors import ConfigError, ModelError
 from rfgun_ros.model.llrf import make_llrf
 from rfgun_ros.model.parameters import PlantParams
 from rfgun_ros.model.plant import GunPlant
-from rfgun_ros.model.rf_state import OFF, ON, STATE_CODES, RfStateMachine, RfStateParams
+from rfgun_ros.model.rf_state import OFF, ON, STATE_CODES, TRIPPED, RfStateMachine, RfStateParams
 from rfgun_ros.model.simulate import DEFAULT_STEP_S, Simulator
 from rfgun_ros.model.trim import trim
 from rfgun_ros.scenario import Scenario
@@ -298,7 +298,9 @@ class LlrfRunner:
         self.model_name = model or scenario.llrf_model
         self._op_off = scenario.operator_off_at(0.0)
         state = initial_rf_state or (OFF if self._op_off else ON)
-        self.rf = RfStateMachine(rf_params or scenario.rf_interlock, initial_state=state)
+        # a restarted LLRF process (initial 'tripped'): the restart delay counts from its first pulse
+        self.rf = RfStateMachine(rf_params or scenario.rf_interlock, initial_state=state,
+                                 t0_s=None if initial_rf_state == TRIPPED else 0.0)
         p_init = initial_forward_power_W(scenario, self.params, self.model_name) if state == ON else 0.0
         self.llrf = make_llrf(self.model_name, self.params, p_init)
         if self.model_name == "fit" and state == ON and p_init > 0:

@@ -52,6 +52,7 @@ FORWARD_POWER = f"{NS}/llrf/forward_power"
 LLRF_DETUNING = f"{NS}/llrf/detuning"
 LLRF_RF_STATE = f"{NS}/llrf/rf_state"
 VALVE_COMMAND = f"{NS}/valve/command"
+HEATER_COMMAND = f"{NS}/heater/command"
 SHADOW_VALVE_COMMAND = f"{NS}/shadow/valve/command"
 MPC_PREDICTION = f"{NS}/mpc/predicted_t_g"
 RECORDER_PROGRESS = f"{NS}/recorder/progress"
@@ -61,6 +62,7 @@ DIAGNOSTICS = "/diagnostics"
 
 ACTUATOR_JOINTS = ("cold_water_valve", "heater", "pump")
 VALVE_JOINT = "cold_water_valve"
+HEATER_JOINT = "heater"
 FORWARD_POWER_JOINT = "forward_power"
 CAVITY_POWER_JOINT = "cavity_power"
 DETUNING_ANGLE_JOINT = "detuning_angle"
@@ -85,11 +87,19 @@ _SENSOR_DOC = {
     "t_cw": "cold-water supply T_cw (measured disturbance)",
 }
 
+#: the sensors the supervisor's recovery planner reads (issue #11: state reconstruction)
+PLANNER_SENSORS = ("t_g", "t_1", "t_3", "t_4", "t_cw")
+
+
+def _SUP(s: str) -> tuple[str, ...]:
+    return (SUPERVISOR,) if s in PLANNER_SENSORS else ()
+
+
 TOPICS: tuple[Topic, ...] = (
     Topic(CLOCK, "rosgraph_msgs/msg/Clock", "s (sim time)", "1 per tick", "clock", PLANT,
           (LLRF, *CONTROLLERS, SUPERVISOR, RECORDER), "simulation time t_k, published first in each tick"),
     *(Topic(SENSOR_TOPICS[s], "sensor_msgs/msg/Temperature", "degC", "1 per tick", "data", PLANT,
-            (*CONTROLLERS, RECORDER) if s == "t_g" else ("mpc_controller", RECORDER),
+            (*CONTROLLERS, *_SUP(s), RECORDER) if s == "t_g" else ("mpc_controller", *_SUP(s), RECORDER),
             _SENSOR_DOC[s] + "; variance = sensor noise^2 (K^2)") for s in SENSOR_NAMES),
     Topic(SETPOINT, "sensor_msgs/msg/Temperature", "degC", "1 per tick", "data", SUPERVISOR,
           (PLANT, *CONTROLLERS, RECORDER),
@@ -100,15 +110,20 @@ TOPICS: tuple[Topic, ...] = (
           (*CONTROLLERS, SUPERVISOR, RECORDER),
           "readback of alpha_v, alpha_h, alpha_p applied over [t_k-1, t_k) (k = 0: initial); names cold_water_valve, heater, pump"),
     Topic(FORWARD_POWER, "sensor_msgs/msg/JointState", "W", "1 per tick (10 RF pulses)", "command", LLRF,
-          (PLANT, "mpc_controller", RECORDER), "average forward power P_for over [t_k, t_k+1) (eq. 36), name forward_power; cavity_power = P_for / (1 + tan^2 psi) at the tick's detuning (the MPC's feedforward, variant offset_free_ff)"),
+          (PLANT, "mpc_controller", SUPERVISOR, RECORDER), "average forward power P_for over [t_k, t_k+1) (eq. 36), name forward_power; cavity_power = P_for / (1 + tan^2 psi) at the tick's detuning (the MPC's feedforward, variant offset_free_ff)"),
     Topic(LLRF_DETUNING, "sensor_msgs/msg/JointState", "rad; K", "1 per tick (10 RF pulses)", "data", LLRF,
           (RECORDER,), "measured detuning of the tick [t_k, t_k+1): detuning_angle = mean psi over the pulses with RF (eq. 18, from forward/probe phase), detuning_K = tan(psi)/alpha = T_g - T_res; NaN if no pulse had RF"),
     Topic(LLRF_RF_STATE, "sensor_msgs/msg/JointState", "1 (code; fraction 0..1)", "1 per tick", "data", LLRF,
-          (RECORDER,), "RF state of the tick's last pulse: rf_state_code 0 off, 1 on, 2 tripped, 3 restarting; field_fraction = amplitude set point 0..1 (restart ramp)"),
+          (SUPERVISOR, RECORDER), "RF state of the tick's last pulse: rf_state_code 0 off, 1 on, 2 tripped, 3 restarting; field_fraction = amplitude set point 0..1 (restart ramp)"),
     Topic(VALVE_COMMAND, "sensor_msgs/msg/JointState", "1 (fraction 0..1)", "1 per tick", "command",
           "pid_controller or mpc_controller or supervisor", (PLANT, RECORDER),
           "cold-water valve command alpha_v answering the measurements stamped t_k; frame_id = the commander "
           "(the active one of the supervisor's mode)"),
+    Topic(HEATER_COMMAND, "sensor_msgs/msg/JointState", "1 (fraction 0..1 of 6 kW)", "1 per tick", "command",
+          SUPERVISOR, (PLANT, RECORDER),
+          "heater command alpha_h answering /clock t_k, joint heater; applied only from plant_sim's "
+          "heater_commander (frame_id), checked like the valve (non-finite rejected, clamped, slew limit "
+          "max_heater_step); without a heater_commander the scenario's heater"),
     Topic(SHADOW_VALVE_COMMAND, "sensor_msgs/msg/JointState", "1 (fraction 0..1)", "1 per replayed tick",
           "command", "pid_controller or mpc_controller (shadow mode)", (RECORDER,),
           "valve command the shadow controller would have given (rfgun replay; never applied)"),
@@ -118,8 +133,9 @@ TOPICS: tuple[Topic, ...] = (
           "command", RECORDER, (PLANT, RECORDER),
           "the last /clock the recorder has written to the bag: the plant's lockstep flow control keeps the "
           "graph at most recorder_window_ticks ahead of it"),
-    Topic(SUPERVISOR_MODE, "std_msgs/msg/String", "-", "on change", "latched", SUPERVISOR, (RECORDER,),
-          "the supervisor's mode AUTO, BACKUP, MANUAL or HOLD (latched: a late joiner gets the current one)"),
+    Topic(SUPERVISOR_MODE, "std_msgs/msg/String", "-", "on change", "latched", SUPERVISOR, ("mpc_controller", RECORDER),
+          "the mode in effect: the operator's AUTO, BACKUP, MANUAL or HOLD, or the supervisor's own STANDBY, "
+          "RECOVERY or STARTUP (issue #11; latched: a late joiner gets the current one)"),
     Topic(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "-", "every diagnostics_period_s", "diagnostics",
           "every node", (SUPERVISOR, RECORDER), "health and figures of each node; the supervisor's audit"),
 )

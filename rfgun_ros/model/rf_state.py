@@ -147,10 +147,11 @@ class RfStateMachine:
 
     ``initial_state``: ``on`` (steady operation), ``off`` (e.g. a cold start: the operator
     switches the RF on later), ``restarting`` (ramp from t0) or ``tripped`` (waiting for the
-    interlock reset from t0).
+    interlock reset from t0; ``t0_s = None``: from the first pulse stepped, e.g. a restarted LLRF
+    process that does not know the plant time yet).
     """
 
-    def __init__(self, params: RfStateParams | None = None, *, initial_state: str = ON, t0_s: float = 0.0):
+    def __init__(self, params: RfStateParams | None = None, *, initial_state: str = ON, t0_s: float | None = 0.0):
         if initial_state not in STATES:
             raise ConfigError(f"initial RF state = {initial_state!r}: expected one of {STATES}")
         self.params = params or RfStateParams()

@@ -12,10 +12,14 @@ last valid command is held; outside [0, 1]: clamped; from any node but ``control
 ignored), each counted on /diagnostics; a publisher on the valve topic other than the controller
 is reported as an intruder. A controller or LLRF emulator that stops answering (process gone from
 the graph after ``answer_timeout_s``, or silent for ``lost_timeout_s``) is *lost*: lockstep then
-advances without it at ``lost_tick_period_s`` wall s per tick, holding the last valid command (the
-last forward power) -- and after ``command_hold_s`` of plant time without a valid valve command
-the valve goes to ``safe_valve``. When it answers again it is back and lockstep waits for it as
-before. ``sensor_faults`` injects sensor faults into the published readings (tests, drills).
+advances without it at ``lost_tick_period_s`` wall s per tick, holding the last valid command --
+and after ``command_hold_s`` of plant time without a valid valve command the valve goes to
+``safe_valve``. A lost LLRF means RF off (its interlock removes the drive; issue #11): the plant
+applies no forward power, not the last one, and says so on /diagnostics. When it answers again it
+is back and lockstep waits for it as before (a restarted LLRF comes back through its own state
+machine: ``initial_rf_state`` tripped, then restart delay and field ramp). The heater
+(``heater_commander``, /rfgun/heater/command) is checked like the valve; without a heater
+commander the scenario's heater is applied, as before. ``sensor_faults`` injects sensor faults into the published readings (tests, drills).
 """
 from __future__ import annotations
 
@@ -29,13 +33,13 @@ from std_srvs.srv import Trigger
 
 from rfgun_ros import topics
 from rfgun_ros.errors import ConfigError, ModelError
-from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP, PlantRunner
+from rfgun_ros.loop import DEFAULT_MAX_HEATER_STEP, DEFAULT_MAX_VALVE_STEP, PlantRunner
 from rfgun_ros.model.parameters import load_plant_params
 from rfgun_ros.model.simulate import DEFAULT_STEP_S
 from rfgun_ros.nodes.common import (ERROR, OK, WARN, Param, ParamNode, nonneg, one_of, parse_window, parsed_by,
                                    positive, run)
 from rfgun_ros.scenario import load_scenario
-from rfgun_ros.supervision.lockstep import POWER, SETPOINT, VALVE, PlantValveHold, TickAnswers
+from rfgun_ros.supervision.lockstep import HEATER, POWER, SETPOINT, VALVE, PlantValveHold, TickAnswers
 
 SENSOR_FAULT_KINDS = ("nan", "inf", "range", "frozen", "dropout")
 OUT_OF_RANGE_DEGC = 500.0   # the reading a "range" fault publishes (beyond any physical gun temperature)
@@ -148,6 +152,13 @@ class PlantSim(ParamNode):
                                + "|".join(SENSOR_FAULT_KINDS) + " (plant s; tests and drills)",
                                parsed_by(parse_sensor_faults, "sensor:kind:start_s:end_s[;...]"),
                                read_only=True),
+        "heater_commander": Param("", "node whose heater commands (/rfgun/heater/command, frame_id) are applied; "
+                                  "lockstep then waits for its heater answer of each tick like the set point "
+                                  "(rfgun sim: supervisor). '' = no heater commands: the scenario's heater, as "
+                                  "before issue #11", read_only=True),
+        "max_heater_step": Param(DEFAULT_MAX_HEATER_STEP, "largest change of the applied heater per tick, "
+                                 "fraction of full power (0 = none): one garbage command moves it by at most "
+                                 "600 W (rfgun_ros.loop.DEFAULT_MAX_HEATER_STEP)", nonneg, read_only=True),
         "max_valve_step": Param(DEFAULT_MAX_VALVE_STEP, "largest change of the applied valve per tick, fraction of "
                                 "the stroke (the drive's slew limit; 0 = none): one tick of a garbage command "
                                 "of 1.0 would collapse the gun (docs/faults.md)", nonneg, read_only=True),
@@ -176,7 +187,7 @@ class PlantSim(ParamNode):
             sc.plant_params_file = Path(self.p("plant_params_file"))
         seed = self.p("seed")
         self.runner = PlantRunner(sc, step_s=self.p("integration_step_s"), seed=None if seed < 0 else seed,
-                                  max_valve_step=self.p("max_valve_step"))
+                                  max_valve_step=self.p("max_valve_step"), max_heater_step=self.p("max_heater_step"))
         self.scenario = sc
         self.period_ns = topics.seconds_to_ns(sc.control_period_s)
         q = topics.topic_qos
@@ -189,6 +200,10 @@ class PlantSim(ParamNode):
         self.pub_truth = self.create_publisher(Temperature, topics.TRUTH_T_G, q(topics.TRUTH_T_G))
         self.pub_act = self.create_publisher(JointState, topics.ACTUATORS, q(topics.ACTUATORS))
         self.create_subscription(JointState, topics.VALVE_COMMAND, self._on_valve, q(topics.VALVE_COMMAND))
+        # the heater as an actuator (issue #11): applied only from heater_commander
+        self.heater_commander = self.p("heater_commander")
+        self.create_subscription(JointState, topics.HEATER_COMMAND, self._on_heater, q(topics.HEATER_COMMAND))
+        self.last_heater_cmd: float | None = None   # real time: the latest valid heater command (held)
         self.create_subscription(JointState, topics.FORWARD_POWER, self._on_pfor, q(topics.FORWARD_POWER))
         self.create_service(Trigger, "~/start", self._on_start)
         # lockstep flow control with the recorder (the recorder is part of the tick, in a window)
@@ -201,11 +216,11 @@ class PlantSim(ParamNode):
         self.started = False
         self.start_requested = False
         self.current = None           # Measurement of the tick being answered
-        self.ans = TickAnswers((VALVE, POWER, SETPOINT))   # the answers of that tick, tied by stamp
+        self.ans = TickAnswers((VALVE, POWER, SETPOINT, HEATER))   # the answers of that tick, tied by stamp
         self.last_valve = self.runner.valve_applied
         self.last_pfor = self.runner.p_for_W
         self.wait_since = 0.0
-        self.missed = {"valve_command": 0, "forward_power": 0}
+        self.missed = {"valve_command": 0, "forward_power": 0, "heater_command": 0}
         self.resent = 0
         self.missed_ticks: list = []
         # ---- fault handling state (docs/faults.md) ----
@@ -235,7 +250,9 @@ class PlantSim(ParamNode):
         self.counts = {"rejected_valve_command": 0, "clamped_valve_command": 0, "rate_limited_valve_command": 0,
                        "foreign_valve_command": 0,
                        "rejected_forward_power": 0, "lost_events": 0, "safe_valve_ticks": 0, "held_ticks": 0,
-                       "held_forward_power_ticks": 0, "rejected_setpoint": 0, "held_setpoint_ticks": 0}
+                       "held_forward_power_ticks": 0, "rejected_setpoint": 0, "held_setpoint_ticks": 0,
+                       "llrf_lost_rf_off_ticks": 0, "rejected_heater_command": 0, "clamped_heater_command": 0,
+                       "foreign_heater_command": 0, "rate_limited_heater_command": 0, "held_heater_ticks": 0}
         self.intruders: set[str] = set()
         self.events: list = []            # [tick, event, detail], first 200 (stats file)
         self.tick_published = 0.0
@@ -282,6 +299,8 @@ class PlantSim(ParamNode):
         if self.p("require_llrf") and self.count_publishers(topics.FORWARD_POWER) < 1:
             return False
         if self.p("require_supervisor") and self.count_publishers(topics.SETPOINT) < 1:
+            return False
+        if self.heater_commander and not self._present(HEATER):
             return False
         return True
 
@@ -350,16 +369,22 @@ class PlantSim(ParamNode):
     def _present(self, name: str) -> bool:
         if name == "valve_command":
             return bool(self.commanders & self._valve_publishers())
+        if name == HEATER:
+            return self.heater_commander in {i.node_name for i in self.get_publishers_info_by_topic(
+                topics.HEATER_COMMAND)}
         return self.count_publishers(topics.FORWARD_POWER if name == POWER else topics.SETPOINT) > 0
 
     def _set_lost(self, name: str, lost: bool, why: str) -> None:
         if not self.ans.set_lost(name, lost):
             return
-        who = {VALVE: f"controller '{self.controller}'", POWER: "LLRF emulator", SETPOINT: "supervisor"}[name]
+        who = {VALVE: f"controller '{self.controller}'", POWER: "LLRF emulator", SETPOINT: "supervisor",
+               HEATER: f"heater commander '{self.heater_commander}'"}[name]
         if lost:
             self.counts["lost_events"] += 1
             what = {VALVE: "holding the last valve command, then the safe valve",
-                    POWER: "holding the last forward power", SETPOINT: "holding the last set point"}[name]
+                    POWER: "RF off (no forward power applied) until it answers again",
+                    SETPOINT: "holding the last set point",
+                    HEATER: "the heater goes back to the scenario's value (slew-limited)"}[name]
             self.get_logger().error(f"tick {self.runner.k}: {who} lost ({why}); {what}")
         else:
             self.get_logger().warning(f"tick {self.runner.k}: {who} answers again; lockstep waits for it")
@@ -485,7 +510,8 @@ class PlantSim(ParamNode):
 
     def _missing(self) -> list[str]:
         names = [n for n, req in ((VALVE, self.p("require_controller")), (POWER, self.p("require_llrf")),
-                                  (SETPOINT, self.p("require_supervisor"))) if req]
+                                  (SETPOINT, self.p("require_supervisor")), (HEATER, bool(self.heater_commander)))
+                 if req]
         return self.ans.missing(names)
 
     def _on_valve(self, msg: JointState) -> None:
@@ -531,6 +557,28 @@ class PlantSim(ParamNode):
         else:
             self.heard_sp = msg.temperature
         self._set_lost(SETPOINT, False, "answer received")
+        self._try_advance()
+
+    def _on_heater(self, msg: JointState) -> None:
+        """A heater command: like the valve's (tied by stamp, non-finite rejected, clamped to
+        [0, 1]; the slew limit is the runner's), only from ``heater_commander``."""
+        if msg.header.frame_id != self.heater_commander or not self.heater_commander:
+            self.counts["foreign_heater_command"] += 1     # never applied
+            if self.counts["foreign_heater_command"] == 1:
+                self.get_logger().error(f"heater command from '{msg.header.frame_id}' ignored: only "
+                                        f"'{self.heater_commander or '(no heater_commander)'}' is applied")
+                self._event("foreign_heater_command", msg.header.frame_id)
+            return
+        v = topics.joint_value(msg, topics.HEATER_JOINT)
+        outcome = self.ans.offer(HEATER, topics.stamp_to_ns(msg.header.stamp), v)
+        if outcome == "ignored":
+            return
+        if outcome in ("rejected", "clamped"):
+            self.counts[f"{outcome}_heater_command"] += 1
+            self._event(f"{outcome}_heater_command", repr(v))
+        if outcome in ("ok", "clamped"):
+            self.last_heater_cmd = self.ans.value[HEATER]
+        self._set_lost(HEATER, False, "answer received")
         self._try_advance()
 
     def _on_pfor(self, msg: JointState) -> None:
@@ -609,19 +657,31 @@ class PlantSim(ParamNode):
         if self.p("require_llrf"):
             if self.ans.value[POWER] is not None:
                 pfor = self.ans.value[POWER]
+            elif self.lost[POWER]:
+                # the LLRF process is lost: its interlock has removed the drive -- RF off, not a held
+                # forward power (PlantRunner.advance with None; issue #11)
+                pfor = None
+                self.counts["llrf_lost_rf_off_ticks"] += 1
             else:
-                pfor = self.last_pfor
+                pfor = self.last_pfor       # rejected answer (or a real-time missed period): held
                 self.counts["held_forward_power_ticks"] += 1
         else:
             pfor = sc.inputs_at(self.runner.t_s).forward_power_W
         if self.p("require_supervisor") and self.ans.value[SETPOINT] is None:
             self.counts["held_setpoint_ticks"] += 1     # lost or rejected: the last valid one
-        self.last_valve, self.last_pfor = valve, pfor
+        heater = self._heater_command()
+        self.last_valve = valve
+        if pfor is not None:
+            self.last_pfor = pfor
         self.current = None
         self.ans.end()
         limited = self.runner.rate_limited
+        h_limited = self.runner.heater_rate_limited
         try:
-            self.runner.advance(valve, pfor)
+            if heater is None:
+                self.runner.advance(valve, pfor)     # (no heater commander: as before issue #11)
+            else:
+                self.runner.advance(valve, pfor, heater)
         except ModelError as exc:
             self.get_logger().error(f"plant simulation failed: {exc}")
             self.exit_code = 1
@@ -631,6 +691,10 @@ class PlantSim(ParamNode):
             self.counts["rate_limited_valve_command"] += 1
             self._event("rate_limited_valve_command", f"{valve!r} -> {self.runner.valve_applied:.6f}",
                         tick=self.runner.k - 1)
+        if self.runner.heater_rate_limited != h_limited:
+            self.counts["rate_limited_heater_command"] += 1
+            self._event("rate_limited_heater_command", f"{heater!r} -> {self.runner.heater_applied:.6f}",
+                        tick=self.runner.k - 1)
         if self.runner.done:
             self.get_logger().info(f"scenario complete: {self.runner.k} ticks, "
                                    f"{time.monotonic() - self.t_wall0:.2f} s wall")
@@ -638,6 +702,21 @@ class PlantSim(ParamNode):
                 self.rt_timer.cancel()
             return
         self._next_tick()
+
+    def _heater_command(self) -> float | None:
+        """The heater command for this tick (None: no heater commander, the scenario's heater).
+        A rejected command holds the applied heater (NaN to the runner); no answer (commander lost,
+        or a real-time missed period): the latest valid command while the commander is there, the
+        scenario's value (slew-limited) once it is lost."""
+        if not self.heater_commander:
+            return None
+        if self.ans.answered[HEATER]:
+            v = self.ans.value[HEATER]
+            return math.nan if v is None else v
+        self.counts["held_heater_ticks"] += 1
+        if self.lost[HEATER] or self.last_heater_cmd is None:
+            return self.scenario.inputs_at(self.runner.t_s).heater_fraction
+        return self.last_heater_cmd
 
     def _diagnostics(self) -> None:
         t_ns = self._t_ns()
@@ -653,14 +732,17 @@ class PlantSim(ParamNode):
         if self.valve_hold.state == "holding":
             problems.append("holding last valve command")
         if self.lost["forward_power"]:
-            problems.append("LLRF lost: holding forward power")
+            problems.append("LLRF lost: RF off")
+        if self.lost[HEATER]:
+            problems.append("heater commander lost: scenario heater")
         if self.lost[SETPOINT]:
             problems.append("supervisor lost: holding the set point")
         if self.intruders:
             problems.append("intruder on valve command")
         if c["rejected_valve_command"] or c["clamped_valve_command"] or c["foreign_valve_command"] \
                 or c["rate_limited_valve_command"] \
-                or c["rejected_forward_power"]:
+                or c["rejected_forward_power"] or c["rejected_heater_command"] or c["clamped_heater_command"] \
+                or c["foreign_heater_command"]:
             level = WARN
         if problems:
             level = WARN
@@ -676,6 +758,7 @@ class PlantSim(ParamNode):
             "sim_time_s": f"{self.runner.t_s:.1f}", "duration_s": f"{self.scenario.duration_s:.1f}",
             "tick": self.runner.k, "real_time_factor": f"{self.runner.t_s / wall:.1f}",
             "t_g_true_minus_setpoint_mK": f"{dev_mK:.4f}", "valve_applied": f"{m.valve_applied:.6f}",
+            "heater_applied": f"{m.heater:.6f}", "heater_commander": self.heater_commander,
             "missed_valve_command": self.missed["valve_command"],
             "missed_forward_power": self.missed["forward_power"], "resent_ticks": self.resent,
             "controller_node": self.controller, "valve_state": self.valve_hold.state,

@@ -14,23 +14,24 @@ from collections import deque
 
 log = logging.getLogger(__name__)
 
-VALVE, POWER, SETPOINT = "valve_command", "forward_power", "setpoint"
+VALVE, POWER, SETPOINT, HEATER = "valve_command", "forward_power", "setpoint", "heater_command"
+ANSWERS = (VALVE, POWER, SETPOINT, HEATER)
 
 
 class TickAnswers:
     """Bookkeeping of the answers to the tick being answered (stamp ``t_ns``).
 
     ``names``: the answerers the plant waits for (subset of valve_command, forward_power,
-    setpoint). :meth:`offer` takes an answer; only the first answer stamped t_k counts, one with
+    setpoint, heater_command). :meth:`offer` takes an answer; only the first answer stamped t_k counts, one with
     another stamp is ignored (tied by stamp, never by count).
     """
 
     def __init__(self, names):
         self.names = tuple(names)
         self.t_ns: int | None = None
-        self.answered = {n: False for n in (VALVE, POWER, SETPOINT)}
-        self.value: dict[str, float | None] = {n: None for n in (VALVE, POWER, SETPOINT)}
-        self.lost = {n: False for n in (VALVE, POWER, SETPOINT)}
+        self.answered = {n: False for n in ANSWERS}
+        self.value: dict[str, float | None] = {n: None for n in ANSWERS}
+        self.lost = {n: False for n in ANSWERS}
 
     def begin(self, t_ns: int) -> None:
         """A new tick stamped ``t_ns`` is published: no answers yet."""
@@ -46,12 +47,12 @@ class TickAnswers:
     def offer(self, name: str, t_ns: int, v: float | None) -> str:
         """An answer of ``name`` stamped ``t_ns`` with value ``v`` (None = malformed). Returns
         "ignored" (another tick, malformed, or a repeat), "rejected" (counts as answered, value
-        not applied: non-finite; forward power also negative), "clamped" (valve outside [0, 1],
-        applied clamped) or "ok"."""
+        not applied: non-finite; forward power also negative), "clamped" (valve or heater outside
+        [0, 1], applied clamped) or "ok"."""
         if self.t_ns is None or t_ns != self.t_ns or v is None or self.answered[name]:
             return "ignored"
         self.answered[name] = True
-        if name == VALVE:
+        if name in (VALVE, HEATER):
             if not math.isfinite(v):
                 return "rejected"
             if not 0.0 <= v <= 1.0:
