@@ -71,7 +71,8 @@ def _graph(context):
     supervisor = Node(package=PACKAGE, executable='supervisor', name='supervisor', output='screen',
                       parameters=[{'scenario': arg['scenario'], 'use_sim_time': False,
                                    'stats_file': stats['supervisor'], 'mode': 'AUTO' if ctrl == 'mpc' else 'BACKUP',
-                                   'manage_controllers': True}])
+                                   'manage_controllers': True, 'operating_modes': True,
+                                   'model_params_file': arg['model_params_file'] or arg['plant_params_file']}])
     # both controllers run as managed nodes, inactive until the supervisor activates one
     pid = Node(package=PACKAGE, executable='pid_controller', name='pid_controller', output='screen',
                parameters=[{'use_sim_time': True, 'initial_state': 'inactive', 'timing': 'lockstep',
@@ -87,6 +88,7 @@ def _graph(context):
                  parameters=[{'scenario': arg['scenario'], 'mode': arg['mode'], 'rate_factor': rate,
                               'autostart': True, 'require_controller': True,
                               'controller_node': 'pid_controller,mpc_controller,supervisor',
+                              'heater_commander': 'supervisor',
                               'plant_params_file': arg['plant_params_file'], 'stats_file': stats['plant_sim'],
                               'recorder_window_ticks': window, 'command_timing': 'tied'}])
     procs = {'mcap_recorder': recorder, 'llrf_emulator': llrf, 'supervisor': supervisor, 'pid_controller': pid,

@@ -127,12 +127,17 @@ def graph_links(controllers: bool = True) -> tuple[dict[str, set[str]], dict[str
                     and (t.name != topics.MPC_PREDICTION or controllers)]
     if not controllers:
         graph_topics.remove(topics.VALVE_COMMAND)
+        graph_topics.remove(topics.HEATER_COMMAND)
     exp_subs = {t: {topics.RECORDER} for t in graph_topics}
     running = {topics.PLANT, topics.LLRF, topics.RECORDER, topics.SUPERVISOR} | (
         set(topics.CONTROLLERS) if controllers else set())
     for t in topics.TOPICS:
         if t.name in exp_subs:
             exp_subs[t.name] |= set(t.subscribers) & running
+    if not controllers:   # a set-point-only supervisor runs no planner (issue #11 inputs)
+        for name in (*[topics.SENSOR_TOPICS[s] for s in topics.PLANNER_SENSORS], topics.FORWARD_POWER,
+                     topics.LLRF_RF_STATE):
+            exp_subs[name].discard(topics.SUPERVISOR)
     exp_pubs = {topics.FORWARD_POWER: {topics.LLRF}, topics.SETPOINT: {topics.SUPERVISOR}}
     if controllers:
         exp_pubs[topics.VALVE_COMMAND] = set(topics.COMMANDERS)

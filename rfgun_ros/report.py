@@ -117,13 +117,16 @@ def _fmt(field: str, fmt: str, v) -> str:
 
 AUDIT_STATUS = "rfgun/supervisor/audit"
 SUPERVISOR_STATUS = "rfgun/supervisor"
+TRANSITION_STATUS = "rfgun/supervisor/transition"
 
 
 def operator_audit(bag) -> list[dict]:
     """The supervisor's audit trail of one bag, in order: one dict per request entry with
     ``t_s`` (plant s), ``requested_by``, ``parameter``, ``value``, ``accepted`` (bool), ``reason``;
     and one per automatic fallback (``requested_by`` = "supervisor", ``parameter`` = "mode",
-    ``value`` = the mode fallen back to, ``accepted`` True, ``reason`` = the fallback reason)."""
+    ``value`` = the mode fallen back to, ``accepted`` True, ``reason`` = the fallback reason); and
+    one per transition of the operating modes (issue #11: ``parameter`` = "operating_mode",
+    ``value`` = the mode entered, ``reason`` = "transition: FROM -> TO: why")."""
     from rfgun_ros import topics
     from rfgun_ros.bag import read_messages
 
@@ -136,6 +139,10 @@ def operator_audit(bag) -> list[dict]:
                 out.append({"t_s": t_s, "requested_by": v.get("requested_by", ""),
                             "parameter": v.get("parameter", ""), "value": v.get("value", ""),
                             "accepted": v.get("accepted") == "true", "reason": v.get("reason", "")})
+            elif st.name == TRANSITION_STATUS:
+                out.append({"t_s": float(v.get("t_s", t_s)), "requested_by": "supervisor",
+                            "parameter": "operating_mode", "value": v.get("to", ""), "accepted": True,
+                            "reason": f"transition: {v.get('from', '')} -> {v.get('to', '')}: {v.get('reason', '')}"})
             elif st.name == SUPERVISOR_STATUS:
                 reason = v.get("fallback_reason", "")
                 if reason and reason != last_reason:
@@ -243,7 +250,8 @@ def run_report(args) -> int:
         for a in r["audit"]:
             print(f"{r['label']}: t = {a['t_s']:.0f} s: {a['requested_by']}: {a['parameter']} = {a['value']} "
                   + ("accepted" if a["accepted"] else f"refused ({a['reason']})")
-                  + (f" ({a['reason']})" if a["accepted"] and a["reason"].startswith("fallback") else ""))
+                  + (f" ({a['reason']})" if a["accepted"] and a["reason"].startswith(("fallback", "transition"))
+                     else ""))
     for kind, path in doc["files"].items():
         print(f"{kind}: {path}")
     return 0

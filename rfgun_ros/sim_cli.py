@@ -133,6 +133,10 @@ def run_sim(args) -> int:
     if bag.exists():
         raise ConfigError(f"--bag {bag}: file exists; refusing to overwrite (choose another path)")
     scenario_path = str(sc.source)
+    # issue #11: the supervisor's operating modes (recovery planner, heater) in a lockstep-answered
+    # supervised graph; sampled controllers keep #12's modes (the planner needs every tick's inputs)
+    operating = args.controller != "none" and args.timing != "sampled"
+    model_file = args.model_params or args.plant_params
     stats = {n: str(run_dir / f"{n}.stats.json") for n in ("plant_sim", "llrf_emulator", "controller", "mcap_recorder",
                                                            "supervisor", "backup_controller")}
     params = {
@@ -146,12 +150,14 @@ def run_sim(args) -> int:
                       # supervised graph: the active one of the supervisor's commanders is applied
                       "controller_node": ",".join(topics.COMMANDERS) if args.controller != "none" else "",
                       "command_timing": "latest" if args.timing == "sampled" else "tied",
+                      "heater_commander": "supervisor" if operating else "",
                       "plant_params_file": str(Path(args.plant_params).resolve()) if args.plant_params else ""},
         # the supervisor (#12): set point from the scenario's profile; AUTO = mpc, BACKUP = pid
         # (no use_sim_time: it works on the stamps of /clock and saves the time source's copy)
         "supervisor": {"scenario": scenario_path, "use_sim_time": False, "stats_file": stats["supervisor"],
                        "mode": "AUTO" if args.controller == "mpc" else "BACKUP",
-                       "manage_controllers": args.controller != "none"},
+                       "manage_controllers": args.controller != "none", "operating_modes": operating,
+                       "model_params_file": str(Path(model_file).resolve()) if model_file else ""},
     }
     # both controllers run as managed nodes, configured and inactive until the supervisor
     # activates one (#12)

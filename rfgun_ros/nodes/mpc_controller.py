@@ -11,6 +11,16 @@ It starts bumplessly from the applied valve, publishes its predicted T_g over th
 /rfgun/mpc/predicted_t_g and its health (solver status, solve time, iterations, saturation,
 estimated disturbances) on /diagnostics. A failed solve holds the applied valve and is
 reported; it never raises out of the node.
+
+Hand-over from the supervisor's recovery planner (issue #11; docs/recovery.md "Node level"): the
+node hears the mode in effect (/rfgun/supervisor/mode, latched). When it is activated while that
+mode is one of the supervisor's own (STANDBY, RECOVERY, STARTUP), its first tick starts the
+estimator from the plant state reconstructed from that tick's sensors and the applied actuators
+(rfgun_ros.planning.model.StateEstimator, run on every tick, the same reconstruction as the
+planner's: ``MpcController.start_from_state``) instead of the tracked estimate or the 30 s
+start-up averaging, and continues from the applied valve. While active, a change of the heater
+readback shifts the heater disturbance state by the known power (the supervisor ramps the heater
+back after a recovery).
 """
 from __future__ import annotations
 
@@ -18,7 +28,7 @@ import dataclasses
 import math
 
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from rfgun_ros import topics
 from rfgun_ros.control.config import VARIANTS, load_mpc_config
@@ -28,6 +38,7 @@ from rfgun_ros.model.parameters import load_nominal, load_plant_params
 from rfgun_ros.nodes.common import (ERROR, OK, WARN, ControllerNode, MeasurementAssembler, Param, nonneg, one_of,
                                    parse_window, parsed_by, positive, run)
 from rfgun_ros.scenario import load_scenario
+from rfgun_ros.supervision.operating import SUPERVISOR_MODES, shift_heater_disturbance
 
 
 INJECTED_TIME_LIMIT_S = 1e-9
@@ -95,6 +106,14 @@ class MpcControllerNode(ControllerNode):
         self.pub_pred = self.create_publisher(Float64MultiArray, topics.MPC_PREDICTION,
                                               topics.topic_qos(topics.MPC_PREDICTION))
         self.tuning_dirty = False
+        # issue #11: the supervisor's mode in effect, and the state reconstruction for a hand-over
+        self.heard_mode = ""
+        self.create_subscription(String, topics.SUPERVISOR_MODE, self._on_mode, topics.topic_qos(topics.SUPERVISOR_MODE))
+        self.recon = None
+        self.handover_from_planner = False
+        self.handover_pending = False
+        self.handovers = 0
+        self.readback_heater = math.nan
         self.start_lifecycle()
 
     # ---- lifecycle: configure loads model and tuning; tuning changes while inactive --------------
@@ -112,6 +131,9 @@ class MpcControllerNode(ControllerNode):
         self.controller = self.make_controller()
         self.tracked = False
         self.tuning_dirty = False
+        from rfgun_ros.model.plant import GunPlant
+        from rfgun_ros.planning.model import StateEstimator
+        self.recon = StateEstimator(GunPlant(self.model_params), float(self.cfg.sample_time_s))
         self.get_logger().info(f"MPC variant {self.cfg.variant}: Hp {self.cfg.prediction_horizon}, "
                                f"Hu {self.cfg.control_horizon}, Ts {self.cfg.sample_time_s} s, "
                                f"q {self.cfg.q_per_mK2}, r {self.cfg.r_per_permille2}")
@@ -145,7 +167,13 @@ class MpcControllerNode(ControllerNode):
         if any(n in self.TUNING for n in names):
             self.tuning_dirty = True
 
+    def _on_mode(self, msg) -> None:
+        self.heard_mode = msg.data
+
     def before_activate(self) -> None:
+        # activated out of the supervisor's standby / recovery / start-up: start from its state
+        self.handover_from_planner = self.heard_mode in SUPERVISOR_MODES
+        self.readback_heater = math.nan
         if self.tuning_dirty and self.file_cfg is not None:
             self.cfg = self._tuned({k: self.p(k) for k in self.TUNING})
             self.controller = self.make_controller()
@@ -176,10 +204,17 @@ class MpcControllerNode(ControllerNode):
         if math.isfinite(m.valve_applied):
             self.controller.track(m)
             self.tracked = True
+            if self.recon is not None:
+                self.recon.update(m)
 
     def bumpless_start(self, valve: float) -> None:
-        """From the tracked estimate if it tracked while inactive (MpcController.resume)."""
-        if getattr(self, "tracked", False):
+        """From the tracked estimate if it tracked while inactive (MpcController.resume); after the
+        supervisor's planner: from the reconstructed state (in :meth:`before_update`)."""
+        if self.handover_from_planner:
+            self.controller.reset(valve)
+            self.handover_pending = True
+            self.handover_from_planner = False
+        elif getattr(self, "tracked", False):
             self.controller.resume(valve)
         else:
             self.controller.reset(valve)
@@ -189,13 +224,33 @@ class MpcControllerNode(ControllerNode):
         return MpcController(self.cfg, self.model_params, time_limit_s=self.p("solver_time_limit_s"))
 
     def before_update(self, m) -> None:
-        """Injected solver faults: OSQP's time limit for the windows of ``solver_faults``."""
+        """The hand-over from the planner (state reconstruction), the heater disturbance shift, and
+        injected solver faults: OSQP's time limit for the windows of ``solver_faults``."""
+        self._handover(m)
         if not self.solver_faults:
             return
         inject = any(t0 <= m.t_s < t1 for t0, t1 in self.solver_faults)
         if inject != self.injecting:
             self.controller.set_time_limit(INJECTED_TIME_LIMIT_S if inject else self.p("solver_time_limit_s"))
             self.injecting = inject
+
+    def _handover(self, m) -> None:
+        from rfgun_ros.planning.planner import mpc_state_from_estimate
+        if self.recon is None or not all(math.isfinite(v) for v in (m.t_g, m.t_1, m.t_3, m.t_4, m.t_cw,
+                                                                   m.valve_applied, m.heater, m.pump)):
+            return
+        est = self.recon.update(m)
+        p = self.model_params
+        if self.handover_pending:
+            self.handover_pending = False
+            self.handovers += 1
+            x = mpc_state_from_estimate(self.controller, est, m.heater, p.heater_fraction, p.heater_max_power_W)
+            self.controller.start_from_state(m.valve_applied, x)
+            self.get_logger().info(f"t = {m.t_s:.1f} s: hand-over from the supervisor's planner: estimator at the "
+                                   f"reconstructed state (T_g {m.t_g:.4f} degC), valve {m.valve_applied:.5f}")
+        elif math.isfinite(self.readback_heater):
+            shift_heater_disturbance(self.controller, (m.heater - self.readback_heater) * p.heater_max_power_W)
+        self.readback_heater = m.heater
 
     def after_update(self, t_ns, m, cmd) -> None:
         info = self.controller.last_info
@@ -252,7 +307,8 @@ class MpcControllerNode(ControllerNode):
                                   "alarm_ticks": self.residual_alarm_ticks}, part="model")
 
     def extra_stats(self) -> dict:
-        return {"residual_alarm_ticks": self.residual_alarm_ticks, "residual_first_alarm_s": self.residual_first_alarm_s}
+        return {"residual_alarm_ticks": self.residual_alarm_ticks, "residual_first_alarm_s": self.residual_first_alarm_s,
+                "handovers_from_planner": self.handovers}
 
 
 def main(args=None) -> int:

@@ -21,6 +21,18 @@ return to AUTO only by request.
 Every request (who = ``requested_by``, what, accepted or refused and why) is logged on /rosout
 and published as DiagnosticStatus ``rfgun/supervisor/audit`` (so it is in the bag;
 ``rfgun report`` lists it). Pure logic: rfgun_ros.supervision.modes.
+
+Operating modes (issue #11, parameter ``operating_modes``; docs/recovery.md "Node level"): in AUTO
+and BACKUP the supervisor runs rfgun_ros.planning's RecoveryPlanner on the tick's sensors,
+actuator readback and the LLRF's report (/rfgun/llrf/rf_state, cavity power): it answers /clock
+t_k once they are in. The planner's ``operation`` is the operator's mode (MPC or PID commands);
+in its ``standby`` / ``recovery`` / ``startup`` (published as STANDBY / RECOVERY / STARTUP) the
+controllers are deactivated and this node commands valve and heater itself each tick. MANUAL and
+HOLD requested by the operator win (the planner is not stepped; back in AUTO/BACKUP it starts
+afresh). The heater (/rfgun/heater/command, plant_sim's ``heater_commander``) is this node's
+answer to every tick: the planner's, MANUAL's ``manual_heater`` (rate-limited), HOLD's applied
+one. Every transition is logged, on /diagnostics (``rfgun/supervisor``,
+``rfgun/supervisor/transition``) and so in the bag. Pure logic: rfgun_ros.supervision.operating.
 """
 from __future__ import annotations
 
@@ -45,6 +57,8 @@ from rfgun_ros.scenario import load_scenario
 from rfgun_ros.supervision.modes import (AUTO, BACKUP, HOLD, MANUAL, MODES, MPC, PID, SUPERVISOR, AuditRecord,
                                          ManualValve, ModeMachine, SetpointRamp, SETPOINT_MAX_DEGC,
                                          SETPOINT_MIN_DEGC, SETPOINT_RATE_K_PER_S)
+from rfgun_ros.planning.planner import OPERATION as OPERATION_MODE
+from rfgun_ros.supervision.operating import SUPERVISOR_MODES, effective_mode, make_planner, rf_status
 
 CONTROLLERS = (PID, MPC)
 DEFAULT_WHO = "ros2-param"
@@ -92,8 +106,21 @@ class Supervisor(ParamNode):
         "manual_valve_step": Param(0.005, "MANUAL: largest valve move per tick, fraction of the stroke (a tenth "
                                    "of the drive's slew limit max_valve_step 0.05: an operator's move costs a "
                                    "few mK, not a jump)", positive, read_only=True),
-        "manual_heater": Param(-1.0, "MANUAL: heater fraction; refused while plant_sim has no heater actuator "
-                               "input (issue #11); -1 = not requested"),
+        "manual_heater": Param(-1.0, "MANUAL: heater target, fraction 0..1 of 6 kW (-1 = the applied heater at "
+                               "entry); approached at most manual_heater_step per tick", _valve_or_unset),
+        "manual_heater_step": Param(0.01, "MANUAL: largest heater move per tick, fraction of full power (60 W "
+                                    "per s: a tenth of plant_sim's slew limit max_heater_step 0.1, as "
+                                    "manual_valve_step is of the valve's)", positive, read_only=True),
+        "operating_modes": Param(False, "issue #11: in AUTO/BACKUP run the recovery planner (standby with the RF "
+                                 "off, recovery after a restart, start-up) and command the heater every tick "
+                                 "(needs plant_sim heater_commander = supervisor and lockstep-answered "
+                                 "controllers; rfgun sim and the launch file turn it on); false: #12's modes only",
+                                 read_only=True),
+        "model_params_file": Param("", "plant parameter YAML of the planner's model ('' = the scenario's, or the "
+                                   "nominal one; the MPC's model_params_file)", read_only=True),
+        "planner_wait_s": Param(1.0, "wall s to wait for the tick's sensors and LLRF report before answering it "
+                                "without a planner step (a dropout: the last decision and commands are held)",
+                                positive),
         "requested_by": Param(DEFAULT_WHO, "who asks: set it in the same set_parameters call as the request, "
                               "or just before it (it then counts for that one request); else 'ros2-param'"),
         "manage_controllers": Param(True, "activate/deactivate pid_controller and mpc_controller through their "
@@ -131,6 +158,11 @@ class Supervisor(ParamNode):
             raise ConfigError(f"parameter supervisor: {exc}") from None
         self.scripted_sp = sp0
         self.managed = self.p("manage_controllers")
+        self.ops = self.managed and self.p("operating_modes")
+        try:
+            self.manual_heater = ManualValve(self.p("manual_heater_step"))
+        except ValueError as exc:
+            raise ConfigError(f"parameter supervisor: {exc}") from None
         q = topics.topic_qos
         self.pub_sp = self.create_publisher(Temperature, topics.SETPOINT, q(topics.SETPOINT))
         self.pub_mode = self.create_publisher(String, topics.SUPERVISOR_MODE, q(topics.SUPERVISOR_MODE))
@@ -141,6 +173,7 @@ class Supervisor(ParamNode):
             self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, q(topics.DIAGNOSTICS))
             self.cli_change = {c: self.create_client(ChangeState, f"/{c}/change_state") for c in CONTROLLERS}
             self.cli_get = {c: self.create_client(GetState, f"/{c}/get_state") for c in CONTROLLERS}
+        self._init_operating_modes()
         self.t_ns = -1                    # the tick being answered (last /clock)
         self.period_ns = 0
         self.sp_sent = False              # the set point of t_ns is published
@@ -223,8 +256,11 @@ class Supervisor(ParamNode):
                 mode = value
             elif name == "manual_valve" and mode != MANUAL and value != -1:
                 err = f"manual_valve = {value!r}: refused, mode is {mode}, not MANUAL"
-            elif name == "manual_heater" and value != -1:
-                err = f"manual_heater = {value!r}: refused, plant_sim has no heater actuator input yet (issue #11)"
+            elif name == "manual_heater" and value != -1 and not self.ops:
+                err = (f"manual_heater = {value!r}: refused, this supervisor does not command the heater "
+                       "(operating_modes false or manage_controllers false)")
+            elif name == "manual_heater" and mode != MANUAL and value != -1:
+                err = f"manual_heater = {value!r}: refused, mode is {mode}, not MANUAL"
             if err:
                 return err
         return None
@@ -238,6 +274,10 @@ class Supervisor(ParamNode):
                 self.mm.request(value)
                 if value in (MANUAL, HOLD) and before not in (MANUAL, HOLD) or value == HOLD:
                     self.manual_fresh, self.manual_target = True, None
+                    self.heater_fresh, self.manual_heater_target = True, None
+                if value in (MANUAL, HOLD):
+                    self.planner_fresh = True     # the operator's mode wins; the planner restarts after it
+                self.eff_mode = value             # (AUTO/BACKUP: the planner decides at the next tick)
                 if value == AUTO:
                     self.residual_on = False
             elif name == "manual_valve" and value >= 0:
@@ -245,6 +285,11 @@ class Supervisor(ParamNode):
                     self.manual_target = float(value)
                 else:
                     self.manual.target = float(value)
+            elif name == "manual_heater" and value >= 0:
+                if self.heater_fresh:
+                    self.manual_heater_target = float(value)
+                else:
+                    self.manual_heater.target = float(value)
 
     def _audit(self, who: str, parameter: str, value, accepted: bool, reason: str) -> None:
         t_s = max(self.t_ns, 0) * 1e-9
@@ -296,7 +341,10 @@ class Supervisor(ParamNode):
             why = self.mm.check_fallback()
             if why:
                 self._fallback(why)
-            self._sync(then=self._send_setpoint)
+            if self.ops and self.mm.mode in (AUTO, BACKUP):
+                self._plan_tick()       # answered once the tick's sensors and LLRF report are in
+            else:
+                self._sync(then=self._send_setpoint)
         else:
             self._send_setpoint()
 
@@ -304,13 +352,21 @@ class Supervisor(ParamNode):
         # frame_id: the commander of this tick (the only node that answers it); "setpoint" when the
         # controllers are not managed
         who = (self.active or "setpoint") if self.managed else "setpoint"
+        if self.ops:
+            # the heater answer first (the plant waits for it as for the set point)
+            self.publish(self.pub_heater, topics.joint_state(self.t_ns, [topics.HEATER_JOINT],
+                                                             [self._heater_answer()], frame_id=SUPERVISOR))
         self.publish(self.pub_sp, topics.temperature(self.t_ns, self.ramp.value, 0.0, who))
         self.sp_sent = True
+        if self.ops:
+            self._publish_mode()      # (after a switch: once the new commander is active)
         self._answer_manual()
         self._status()
 
     def _fallback(self, why: str) -> None:
         self.fallbacks += 1
+        if self.ops:
+            self.eff_mode = effective_mode(self.mm.mode, self.planner.mode)
         self.residual_on = False     # the MPC is deactivated: its alarm is no longer current
         self.get_logger().error(f"t = {self.t_ns * 1e-9:.1f} s: automatic fallback to {self.mm.mode}: {why}")
         self._set_own("mode", self.mm.mode)
@@ -319,7 +375,7 @@ class Supervisor(ParamNode):
     # ---- the controller switch (lifecycle) -----------------------------------------------------
     def _sync(self, then) -> None:
         """Make the mode's commander the only active controller, then call ``then``."""
-        want = self.mm.commander
+        want = self._want()
         if self.switch is not None:
             self.switch["then"] = then
             return
@@ -398,7 +454,7 @@ class Supervisor(ParamNode):
             return
         self.active = sw["to"]
         self.switches.append([self.t_ns * 1e-9, sw["from"], sw["to"], self.mm.fallback_reason])
-        self.get_logger().info(f"t = {self.t_ns * 1e-9:.1f} s: mode {self.mm.mode}, commander {self.active}")
+        self.get_logger().info(f"t = {self.t_ns * 1e-9:.1f} s: mode {self.eff_mode}, commander {self.active}")
         if self.active == MPC:
             self.residual_on = False   # its residual window restarts at the take-over
         self._publish_mode()
@@ -421,6 +477,8 @@ class Supervisor(ParamNode):
     def _watch(self) -> None:
         """Wall-clock watch: a switch waiting for a service; the active controller's answer."""
         now = time.monotonic()
+        if self.ops and self.plan_wait is not None and now > self.plan_wait[1]:
+            self._try_plan(force=True)
         if self._reset_who:     # (shown by ``ros2 param get``; not set inside the request callback)
             self._reset_who = False
             self._set_own("requested_by", DEFAULT_WHO)
@@ -497,6 +555,10 @@ class Supervisor(ParamNode):
     def _on_act(self, msg) -> None:
         v = topics.joint_value(msg, topics.VALVE_JOINT)
         t_ns = topics.stamp_to_ns(msg.header.stamp)
+        if self.ops:
+            vals = {k: x for k, j in (("valve_applied", topics.VALVE_JOINT), ("heater", topics.HEATER_JOINT),
+                                      ("pump", "pump")) if (x := topics.joint_value(msg, j)) is not None}
+            self._plan_input("actuators", t_ns, vals)
         if v is None or not math.isfinite(v):
             return
         resent = self.act is not None and t_ns == self.act[0]
@@ -518,6 +580,12 @@ class Supervisor(ParamNode):
         if self.act is None or self.act[0] != self.t_ns:
             return
         if self.manual_answer is not None and self.manual_answer[0] == self.t_ns:
+            return
+        if self.eff_mode in SUPERVISOR_MODES:
+            # standby / recovery / start-up: the planner's valve of this tick
+            cmd = self.plan_cmd[1] if self.plan_cmd is not None and self.plan_cmd[0] == self.t_ns else self.act[1]
+            self.manual_answer = (self.t_ns, cmd)
+            self._publish_cmd(self.t_ns, cmd)
             return
         if self.manual_fresh:
             target = self.manual_target if self.mm.mode == MANUAL else None
@@ -549,15 +617,188 @@ class Supervisor(ParamNode):
             elif st.name == f"rfgun/{MPC}/model":
                 self.residual_on = _level(st.level) != _level(OK)
 
+    # ---- operating modes (issue #11) ----------------------------------------------------------
+    PLAN_KEYS = frozenset((*topics.PLANNER_SENSORS, "actuators", "llrf", "rf_state"))
+
+    def _init_operating_modes(self) -> None:
+        """The planner and its inputs (only in a managing supervisor with ``operating_modes``)."""
+        self.eff_mode = self.mm.mode      # the mode in effect (operator's, or STANDBY/RECOVERY/STARTUP)
+        self.planner = None
+        self.plan_cmd: tuple[int, float, float] | None = None   # (t_ns, valve, heater) of the last step
+        self.plan_wait: tuple[int, float] | None = None         # (t_ns, wall deadline): waiting for inputs
+        self.plan_data: dict[int, dict] = {}
+        self.planner_fresh = True         # reset the planner at its next step (start; after MANUAL/HOLD)
+        self.heater_fresh = True
+        self.manual_heater_target: float | None = None
+        self.heater_sent: tuple[int, float] | None = None      # (t_ns, heater) answered
+        self.transitions: list[list] = []  # [t_s, from, to, why]
+        self._seen_transitions = 0
+        self.plan_dropouts = 0
+        self.plan_step_max_s = 0.0
+        if not self.managed:
+            return
+        q = topics.topic_qos
+        # (subscribed whenever the controllers are managed: the documented graph; used with operating_modes)
+        self.pub_heater = self.create_publisher(JointState, topics.HEATER_COMMAND, q(topics.HEATER_COMMAND))
+        for s in topics.PLANNER_SENSORS:
+            self.create_subscription(Temperature, topics.SENSOR_TOPICS[s],
+                                     lambda m, s=s: self._plan_input(s, topics.stamp_to_ns(m.header.stamp),
+                                                                     {s: m.temperature}),
+                                     q(topics.SENSOR_TOPICS[s]))
+        self.create_subscription(JointState, topics.FORWARD_POWER, self._on_llrf, q(topics.FORWARD_POWER))
+        self.create_subscription(JointState, topics.LLRF_RF_STATE, self._on_rf_state, q(topics.LLRF_RF_STATE))
+        if not self.ops:
+            return
+        from rfgun_ros.model.parameters import load_plant_params
+        from rfgun_ros.model.rf_state import load_rf_params
+        from rfgun_ros.planning.restart import RampRestart
+        from rfgun_ros.supervision.operating import GraphPlanner
+        if self.p("model_params_file"):
+            params = load_plant_params(self.p("model_params_file"))
+        elif self.scenario is not None:
+            params = self.scenario.model_params()
+        else:
+            params = load_nominal()
+        if self.scenario is not None:
+            self.planner = make_planner(self.scenario, params, run_mpc=False)
+        else:
+            self.planner = GraphPlanner(params, run_mpc=False, restart=RampRestart(0.0, load_rf_params().ramp_s))
+
+    def _on_llrf(self, msg) -> None:
+        v = topics.joint_value(msg, topics.CAVITY_POWER_JOINT)
+        p = topics.joint_value(msg, topics.FORWARD_POWER_JOINT)
+        nan = math.nan
+        self._plan_input("llrf", topics.stamp_to_ns(msg.header.stamp),
+                         {"p_cav": v if v is not None and math.isfinite(v) and v >= 0 else nan,
+                          "p_for": p if p is not None else nan})
+
+    def _on_rf_state(self, msg) -> None:
+        code = topics.joint_value(msg, topics.RF_STATE_CODE_JOINT)
+        f = topics.joint_value(msg, topics.FIELD_FRACTION_JOINT)
+        self._plan_input("rf_state", topics.stamp_to_ns(msg.header.stamp),
+                         {"rf_code": math.nan if code is None else code, "field": math.nan if f is None else f})
+
+    def _plan_input(self, key: str, t_ns: int, values: dict) -> None:
+        """One input of tick ``t_ns`` (it may come before /clock t_k has been handled)."""
+        if not self.ops or t_ns < self.t_ns:
+            return
+        d = self.plan_data.setdefault(t_ns, {"_keys": set()})
+        if key in d["_keys"]:
+            return           # a re-sent tick: the first one counts
+        d.update(values)
+        d["_keys"].add(key)
+        if self.plan_wait is not None and self.plan_wait[0] == t_ns:
+            self._try_plan()
+
+    def _plan_tick(self) -> None:
+        """AUTO/BACKUP: answer /clock t_k once the planner has decided the tick."""
+        for k in [k for k in self.plan_data if k < self.t_ns]:
+            del self.plan_data[k]
+        self.plan_wait = (self.t_ns, time.monotonic() + self.p("planner_wait_s"))
+        self._try_plan()
+
+    def _try_plan(self, force: bool = False) -> None:
+        from rfgun_ros.loop import Measurement
+        if self.plan_wait is None:
+            return
+        t_ns = self.plan_wait[0]
+        d = self.plan_data.get(t_ns, {"_keys": set()})
+        missing = self.PLAN_KEYS - d["_keys"]
+        if missing and not force:
+            return
+        self.plan_wait = None
+        if missing:
+            # a dropout: the last decision holds, the supervisor's commands are held (counted)
+            self.plan_dropouts += 1
+            if self.plan_dropouts == 1 or self.plan_dropouts % 100 == 0:
+                self.get_logger().warning(f"t = {t_ns * 1e-9:.1f} s: no {', '.join(sorted(missing))} within "
+                                          f"planner_wait_s; tick answered without a planner step "
+                                          f"({self.plan_dropouts} so far)")
+            if self.plan_cmd is not None:
+                self.plan_cmd = (t_ns, self.plan_cmd[1], self.plan_cmd[2])
+        else:
+            nan = math.nan
+            m = Measurement(t_s=t_ns * 1e-9, t_g=d["t_g"], t_1=d["t_1"], t_2=nan, t_3=d["t_3"], t_4=d["t_4"],
+                            t_cw=d["t_cw"], setpoint=self.ramp.value, valve_applied=d.get("valve_applied", nan),
+                            heater=d.get("heater", nan), pump=d.get("pump", nan), p_for_W=d["p_for"],
+                            t_g_true=nan, p_cav_W=d["p_cav"],
+                            rf_state_code=int(d["rf_code"]) if math.isfinite(d["rf_code"]) else -1,
+                            field_fraction=d["field"])
+            pl = self.planner
+            if self.planner_fresh:
+                pl.reset(m.valve_applied, m.heater if math.isfinite(m.heater) else None)
+                self._seen_transitions = 0
+                self.planner_fresh = False
+            rf = rf_status(d["rf_code"], d["field"])
+            t0 = time.perf_counter()
+            valve, heater = pl.update(m, rf)
+            self.plan_step_max_s = max(self.plan_step_max_s, time.perf_counter() - t0)
+            self.plan_cmd = (t_ns, valve, heater)
+            for t_s, old, new in pl.transitions[self._seen_transitions:]:
+                self._planner_transition(t_ns, t_s, old, new, m, rf)
+            self._seen_transitions = len(pl.transitions)
+        self.eff_mode = effective_mode(self.mm.mode, self.planner.mode)
+        self._sync(then=self._send_setpoint)
+
+    def _planner_transition(self, t_ns: int, t_s: float, old, new, m, rf) -> None:
+        """One transition of the planner's mode: /rosout, /diagnostics (``rfgun/supervisor/transition``)."""
+        dev_mK = (m.t_g - self.planner.t_res) * 1e3
+        why = (f"RF {rf.state} (field {rf.field_fraction:.2f}), T_g - T_res = {dev_mK:+.1f} mK"
+               + (f", phase {self.planner.info.phase}" if self.planner.info.phase else ""))
+        eff_old = effective_mode(self.mm.mode, old) if old else "start"
+        eff_new = effective_mode(self.mm.mode, new)
+        text = f"t = {t_s:.1f} s: operating mode {eff_old} -> {eff_new} ({old or 'start'} -> {new}): {why}"
+        if new in (OPERATION_MODE, ):
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warning(text)
+        self.transitions.append([t_s, eff_old, eff_new, why])
+        self.publish_diagnostics(t_ns, OK if new == OPERATION_MODE else WARN, text,
+                                 {"from": eff_old, "to": eff_new, "planner_from": old or "", "planner_to": new,
+                                  "reason": why, "t_s": f"{t_s:.1f}"}, part="transition")
+        self.next_diag_ns = 0
+
+    def _want(self) -> str:
+        """The commander of the mode in effect."""
+        return SUPERVISOR if self.eff_mode in SUPERVISOR_MODES else self.mm.commander
+
+    def _scenario_heater(self) -> float:
+        if self.scenario is not None:
+            return float(self.scenario.inputs_at(max(self.t_ns, 0) * 1e-9).heater_fraction)
+        return float(load_nominal().heater_fraction)
+
+    def _heater_answer(self) -> float:
+        """The heater command of tick t_k (computed once per tick; a re-sent tick repeats it)."""
+        if self.heater_sent is not None and self.heater_sent[0] == self.t_ns:
+            return self.heater_sent[1]
+        if self.mm.mode in (MANUAL, HOLD):
+            if self.heater_fresh:
+                start = self.heater_sent[1] if self.heater_sent is not None else self._scenario_heater()
+                target = self.manual_heater_target if self.mm.mode == MANUAL else None
+                self.manual_heater.start(start, target)
+                self.heater_fresh, self.manual_heater_target = False, None
+                self.get_logger().info(f"t = {self.t_ns * 1e-9:.1f} s: {self.mm.mode} heater from {start:.5f}, "
+                                       f"target {self.manual_heater.target:.5f}")
+            h = self.manual_heater.tick()
+        elif self.plan_cmd is not None and self.plan_cmd[0] == self.t_ns:
+            h = self.plan_cmd[2]
+        elif self.heater_sent is not None:
+            h = self.heater_sent[1]
+        else:
+            h = self._scenario_heater()
+        self.heater_sent = (self.t_ns, float(h))
+        return float(h)
+
     # ---- status ---------------------------------------------------------------------------------
     def _publish_mode(self) -> None:
         """The latched mode topic: the mode in effect, on every change."""
-        if self.mm.mode != getattr(self, "_mode_sent", None):
-            self._mode_sent = self.mm.mode
-            self.publish(self.pub_mode, String(data=self.mm.mode))
+        mode = self.eff_mode if self.ops else self.mm.mode
+        if mode != getattr(self, "_mode_sent", None):
+            self._mode_sent = mode
+            self.publish(self.pub_mode, String(data=mode))
 
     def _status(self) -> None:
-        key = (self.mm.mode, self.active, self.ramp.target, self.mm.fallback_reason,
+        key = (self.mm.mode, self.eff_mode, self.active, self.ramp.target, self.mm.fallback_reason,
                self.manual.target if math.isfinite(self.manual.target) else None)
         if key == self._status_key and self.t_ns < self.next_diag_ns:
             return
@@ -565,18 +806,24 @@ class Supervisor(ParamNode):
         self.next_diag_ns = self.t_ns + topics.seconds_to_ns(self.p("diagnostics_period_s"))
         level = (ERROR if self.mm.mode == HOLD else WARN) if self.mm.alarm else OK
         text = (f"fallback to {self.mm.mode}: {self.mm.fallback_reason}" if self.mm.alarm
-                else f"{self.mm.mode}: {self.active or 'switching'} commands")
+                else f"{self.eff_mode}: {self.active or 'switching'} commands")
         manual = self.mm.mode in (MANUAL, HOLD) and not self.manual_fresh and math.isfinite(self.manual.target)
         self.publish_diagnostics(self.t_ns, level, text, {
             "mode": self.mm.mode, "active_controller": self.active or "",
             "manual_valve_target": f"{self.manual.target:.6f}" if manual else "",
             "setpoint_degC": f"{self.ramp.value:.6f}", "setpoint_target_degC": f"{self.ramp.target:.6f}",
             "fallback_reason": self.mm.fallback_reason,
-            "lost": ",".join(c for c in CONTROLLERS if self.mm.lost[c])})
+            "lost": ",".join(c for c in CONTROLLERS if self.mm.lost[c]),
+            "operating_mode": self.eff_mode, "planner_mode": self.planner.mode or "" if self.ops else "",
+            "planner_phase": self.planner.info.phase if self.ops else "",
+            "heater_command": f"{self.heater_sent[1]:.6f}" if self.heater_sent else "",
+            "transitions": len(self.transitions)})
 
     def shutdown_hook(self) -> None:
         self.write_stats(self.p("stats_file"), {
             "mode": self.mm.mode, "active": self.active, "fallbacks": self.fallbacks, "switches": self.switches,
+            "operating_mode": self.eff_mode, "transitions": self.transitions, "planner_dropouts": self.plan_dropouts,
+            "planner_step_ms_max": self.plan_step_max_s * 1e3,
             "audit": [[r.t_s, r.requested_by, r.parameter, r.value, r.accepted, r.reason] for r in self.audit]})
 
 

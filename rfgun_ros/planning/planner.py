@@ -393,25 +393,32 @@ class RecoveryPlanner:
     # ---- helpers ------------------------------------------------------------------------------
     def _mpc_state(self, est: Estimate, m) -> np.ndarray:
         """The MPC's augmented state (deviations) from the planner's estimate."""
-        mpc = self.mpc
-        lin = mpc.model.lin
-        x_op = lin.x_op
-        n = mpc.model.n
-        x = np.zeros(mpc.aug.n)
-        t_g, t_1, vf, t_x, t_3 = est.x
-        x[:6] = np.array([t_g, 0.0, t_1, vf, t_x, t_3]) - x_op
-        hist = est.t1_history
-        for j in range(1, mpc.model.n_delay + 1):
-            x[6 + j - 1] = hist[-1 - j] - x_op[2]
-        for j, name in enumerate(mpc.aug.disturbances):
-            if name == "Q_heater":
-                x[n + j] = (m.heater - self.heater_op) * self.params.heater_max_power_W
-        return x
+        return mpc_state_from_estimate(self.mpc, est, m.heater, self.heater_op, self.params.heater_max_power_W)
 
     def _shift_heater_disturbance(self, d_W: float) -> None:
         mpc = self.mpc
         if "Q_heater" in mpc.aug.disturbances:
             mpc.kf.x_prior[mpc.model.n + mpc.aug.disturbances.index("Q_heater")] += d_W
+
+
+def mpc_state_from_estimate(mpc: MpcController, est: Estimate, heater: float, heater_op: float,
+                            heater_max_power_W: float) -> np.ndarray:
+    """The augmented state (deviations from the operating point) of ``mpc`` from a state estimate
+    (:class:`~rfgun_ros.planning.model.Estimate`) and the applied ``heater`` (fraction): what
+    :meth:`MpcController.start_from_state` takes at a hand-over (also used by the MPC node)."""
+    lin = mpc.model.lin
+    x_op = lin.x_op
+    n = mpc.model.n
+    x = np.zeros(mpc.aug.n)
+    t_g, t_1, vf, t_x, t_3 = est.x
+    x[:6] = np.array([t_g, 0.0, t_1, vf, t_x, t_3]) - x_op
+    hist = est.t1_history
+    for j in range(1, mpc.model.n_delay + 1):
+        x[6 + j - 1] = hist[-1 - j] - x_op[2]
+    for j, name in enumerate(mpc.aug.disturbances):
+        if name == "Q_heater":
+            x[n + j] = (heater - heater_op) * heater_max_power_W
+    return x
 
 
 def _slew(cmd: float, prev: float, step: float) -> float:

@@ -1,0 +1,133 @@
+"""The operating modes of issue #11 item 4 as the supervisor node runs them (pure; no rclpy).
+
+Adapters around :class:`rfgun_ros.planning.planner.RecoveryPlanner` (the planner is not
+re-implemented here):
+
+* :func:`rf_status` -- the LLRF's per-tick report (/rfgun/llrf/rf_state: code, field fraction)
+  as the planner's :class:`~rfgun_ros.planning.rig.RfStatus`. The RF-off interval of the
+  planner is ``off`` *and* ``tripped`` (no field, waiting for the operator or the interlock
+  reset); ``restarting`` is the restart (delay and field ramp).
+* :class:`GraphPlanner` -- the planner as it runs in the supervised node graph, where in
+  operation the *MPC node* commands the valve: the first operation (tick 0) starts the MPC as the
+  node does (its own start-up averaging, ``MpcController.reset``), and in operation the MPC's
+  heater disturbance is shifted by the change of the heater *readback* (what the MPC node sees,
+  :func:`shift_heater_disturbance`), not by the planner's command. With ``run_mpc`` (in-process)
+  the planner's own MPC computes the valve in operation: the in-process twin of the graph
+  (:func:`run_graph_twin`); without (the supervisor node) it returns the applied valve there.
+* :func:`effective_mode` -- the precedence of the operator's modes (#12) and the planner's: MANUAL
+  and HOLD requested by the operator win (the planner is not stepped); in AUTO and BACKUP the
+  planner decides, and its ``operation`` is the operator's mode (AUTO: MPC, BACKUP: PID), its
+  ``standby`` / ``recovery`` / ``startup`` are the supervisor's own STANDBY / RECOVERY / STARTUP.
+"""
+from __future__ import annotations
+
+import math
+
+from rfgun_ros.planning.planner import OPERATION, RECOVERY, STANDBY, STARTUP, RecoveryPlanner
+from rfgun_ros.planning.rig import RfStatus
+from rfgun_ros.supervision.modes import AUTO, BACKUP, HOLD, MANUAL
+
+#: the supervisor's names of the planner's modes (on /rfgun/supervisor/mode)
+PLANNER_MODE_NAMES = {STANDBY: "STANDBY", RECOVERY: "RECOVERY", STARTUP: "STARTUP"}
+SUPERVISOR_MODES = tuple(PLANNER_MODE_NAMES.values())
+_RF_STATES = {0: "off", 1: "on", 2: "tripped", 3: "restarting"}
+
+
+def rf_status(code: float, field_fraction: float) -> RfStatus:
+    """The planner's RF status from the LLRF's report (``rf_state_code``, ``field_fraction``);
+    an unknown or missing code (NaN) is taken as RF off (no field is known to be there)."""
+    state = _RF_STATES.get(int(code)) if isinstance(code, (int, float)) and math.isfinite(code) else None
+    f = float(field_fraction) if isinstance(field_fraction, (int, float)) and math.isfinite(field_fraction) else 0.0
+    if state is None:
+        return RfStatus(False, 0.0, "off")
+    if state in ("off", "tripped"):
+        return RfStatus(False, 0.0, "off")
+    return RfStatus(True, f, state)     # (restarting: the ramp runs, paused while the field is not held)
+
+
+def effective_mode(operator_mode: str, planner_mode: str | None) -> str:
+    """The mode in effect (published on /rfgun/supervisor/mode): see the module docstring."""
+    if operator_mode in (MANUAL, HOLD) or planner_mode in (None, OPERATION):
+        return operator_mode
+    return PLANNER_MODE_NAMES[planner_mode]
+
+
+def shift_heater_disturbance(mpc, d_W: float) -> None:
+    """Shift the MPC's heater disturbance state (``Q_heater``, W) by ``d_W``: the heater's known
+    change, so the offset-free estimator does not have to learn it as a disturbance."""
+    if d_W and "Q_heater" in mpc.aug.disturbances:
+        mpc.kf.x_prior[mpc.model.n + mpc.aug.disturbances.index("Q_heater")] += d_W
+
+
+class GraphPlanner(RecoveryPlanner):
+    """:class:`RecoveryPlanner` as in the supervised node graph (module docstring).
+
+    ``run_mpc``: step the planner's own MPC in operation (the in-process twin); False in the
+    supervisor node, where the MPC node commands the valve in operation.
+    """
+
+    def __init__(self, params, *, run_mpc: bool = True, **kw):
+        self.run_mpc = run_mpc
+        self._readback_heater = math.nan
+        super().__init__(params, **kw)
+
+    def _enter(self, mode, prev, m, est) -> None:
+        self._readback_heater = math.nan
+        if mode == OPERATION and prev is None:
+            self.mpc.reset(m.valve_applied)     # the MPC node's own first start (start-up averaging)
+            return
+        super()._enter(mode, prev, m, est)
+
+    def _operation(self, m) -> tuple[float, float]:
+        h = self._heater
+        step = self.cfg.heater_return_per_s * self.period_s
+        h_new = h + max(-step, min(step, self.heater_op - h))
+        if math.isfinite(self._readback_heater) and math.isfinite(m.heater):
+            shift_heater_disturbance(self.mpc, (m.heater - self._readback_heater) * self.params.heater_max_power_W)
+        if math.isfinite(m.heater):
+            self._readback_heater = m.heater
+        if not self.run_mpc:
+            return (m.valve_applied if math.isfinite(m.valve_applied) else self._valve), h_new
+        return self.mpc.update(m), h_new
+
+
+class GraphTwin:
+    """The supervised graph's controllers in one process, for :func:`rfgun_ros.loop.run_closed_loop`:
+    a :class:`GraphPlanner` (operator mode AUTO) that hears the LLRF's RF state of each tick.
+    ``modes``: the planner's mode per tick."""
+
+    def __init__(self, planner: GraphPlanner):
+        self.planner = planner
+        self.modes: list[str] = []
+
+    def reset(self, valve: float) -> None:
+        self.planner.reset(valve)
+        self.modes = []
+
+    def update(self, m) -> tuple[float, float]:
+        out = self.planner.update(m, rf_status(m.rf_state_code, m.field_fraction))
+        self.modes.append(self.planner.mode)
+        return out
+
+
+def make_planner(scenario, params=None, *, run_mpc: bool = True) -> GraphPlanner:
+    """The planner for ``scenario``: on the controller's model (``params``, default the
+    scenario's), with the restart profile of its RF interlock (the field ramp from the start of
+    ``restarting``; the interlock's reset delay is part of ``tripped``)."""
+    from rfgun_ros.planning.restart import RampRestart
+    p = params or scenario.model_params()
+    return GraphPlanner(p, run_mpc=run_mpc, restart=RampRestart(0.0, scenario.rf_interlock.ramp_s),
+                        period_s=scenario.control_period_s)
+
+
+def run_graph_twin(scenario, params=None):
+    """Run ``scenario`` in process with the graph's planner and MPC (:class:`GraphTwin`); returns
+    (LoopLog, GraphTwin). ``params``: the controller's model (default: the scenario's)."""
+    from rfgun_ros.loop import run_closed_loop
+    twin = GraphTwin(make_planner(scenario, params))
+    log = run_closed_loop(scenario, twin)
+    return log, twin
+
+
+__all__ = ["AUTO", "BACKUP", "GraphPlanner", "GraphTwin", "PLANNER_MODE_NAMES", "SUPERVISOR_MODES",
+           "effective_mode", "make_planner", "rf_status", "run_graph_twin", "shift_heater_disturbance"]
