@@ -19,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-ORDER = ("bad_commands_and_intruder", "bad_forward_power", "controller_killed_then_restarted", "llrf_lost_holds_forward_power",
+ORDER = ("bad_commands_and_intruder", "bad_forward_power", "controller_killed_then_restarted", "llrf_lost_means_rf_off",
          "sensor_faults_on_t_g", "stuck_valve_is_reported", "mpc_water_sensor_faults_and_hidden_stuck_valve",
          "mpc_solver_timeouts",
          "soak_random_faults")

@@ -121,6 +121,11 @@ class Supervisor(ParamNode):
         "planner_wait_s": Param(1.0, "wall s to wait for the tick's sensors and LLRF report before answering it "
                                 "without a planner step (a dropout: the last decision and commands are held)",
                                 positive),
+        "llrf_lost_timeout_s": Param(30.0, "wall s without the LLRF's report of the tick (or at once when the "
+                                     "LLRF is gone from the graph) after which the LLRF counts as lost: the "
+                                     "tick is planned with the RF off, as plant_sim applies it (its "
+                                     "lost_timeout_s), and later ticks do not wait for the LLRF until it reports "
+                                     "again", positive),
         "requested_by": Param(DEFAULT_WHO, "who asks: set it in the same set_parameters call as the request, "
                               "or just before it (it then counts for that one request); else 'ros2-param'"),
         "manage_controllers": Param(True, "activate/deactivate pid_controller and mpc_controller through their "
@@ -635,6 +640,8 @@ class Supervisor(ParamNode):
         self._seen_transitions = 0
         self.plan_dropouts = 0
         self.plan_step_max_s = 0.0
+        self.llrf_lost = False            # the LLRF's report did not come: planned as RF off
+        self.llrf_lost_ticks = 0
         if not self.managed:
             return
         q = topics.topic_qos
@@ -685,6 +692,9 @@ class Supervisor(ParamNode):
         d = self.plan_data.setdefault(t_ns, {"_keys": set()})
         if key in d["_keys"]:
             return           # a re-sent tick: the first one counts
+        if key == "rf_state" and self.llrf_lost:
+            self.llrf_lost = False
+            self.get_logger().warning(f"t = {t_ns * 1e-9:.1f} s: the LLRF reports again")
         d.update(values)
         d["_keys"].add(key)
         if self.plan_wait is not None and self.plan_wait[0] == t_ns:
@@ -704,8 +714,21 @@ class Supervisor(ParamNode):
         t_ns = self.plan_wait[0]
         d = self.plan_data.get(t_ns, {"_keys": set()})
         missing = self.PLAN_KEYS - d["_keys"]
+        llrf_keys = {"llrf", "rf_state"}
+        if missing and missing <= llrf_keys and self.llrf_lost:
+            missing = set()              # the LLRF is lost: not waited for; RF off (as in the plant)
         if missing and not force:
             return
+        if missing and missing <= llrf_keys and not self.llrf_lost:
+            waited = time.monotonic() - (self.plan_wait[1] - self.p("planner_wait_s"))
+            if self.count_publishers(topics.LLRF_RF_STATE) == 0 or waited > self.p("llrf_lost_timeout_s"):
+                self.llrf_lost = True
+                self.get_logger().error(f"t = {t_ns * 1e-9:.1f} s: no LLRF report for {waited:.1f} s wall: LLRF "
+                                        "lost, planned as RF off (the plant applies no forward power)")
+                self.next_diag_ns = 0
+                missing = set()
+            else:
+                return                   # still waiting (the plant waits for the LLRF as well)
         self.plan_wait = None
         if missing:
             # a dropout: the last decision holds, the supervisor's commands are held (counted)
@@ -718,6 +741,9 @@ class Supervisor(ParamNode):
                 self.plan_cmd = (t_ns, self.plan_cmd[1], self.plan_cmd[2])
         else:
             nan = math.nan
+            if self.llrf_lost and "rf_state" not in d["_keys"]:
+                self.llrf_lost_ticks += 1
+                d = {**d, "p_for": 0.0, "p_cav": 0.0, "rf_code": nan, "field": nan}
             m = Measurement(t_s=t_ns * 1e-9, t_g=d["t_g"], t_1=d["t_1"], t_2=nan, t_3=d["t_3"], t_4=d["t_4"],
                             t_cw=d["t_cw"], setpoint=self.ramp.value, valve_applied=d.get("valve_applied", nan),
                             heater=d.get("heater", nan), pump=d.get("pump", nan), p_for_W=d["p_for"],
@@ -817,12 +843,13 @@ class Supervisor(ParamNode):
             "operating_mode": self.eff_mode, "planner_mode": self.planner.mode or "" if self.ops else "",
             "planner_phase": self.planner.info.phase if self.ops else "",
             "heater_command": f"{self.heater_sent[1]:.6f}" if self.heater_sent else "",
-            "transitions": len(self.transitions)})
+            "transitions": len(self.transitions), "llrf_lost": self.llrf_lost if self.ops else ""})
 
     def shutdown_hook(self) -> None:
         self.write_stats(self.p("stats_file"), {
             "mode": self.mm.mode, "active": self.active, "fallbacks": self.fallbacks, "switches": self.switches,
             "operating_mode": self.eff_mode, "transitions": self.transitions, "planner_dropouts": self.plan_dropouts,
+            "llrf_lost_ticks": self.llrf_lost_ticks,
             "planner_step_ms_max": self.plan_step_max_s * 1e3,
             "audit": [[r.t_s, r.requested_by, r.parameter, r.value, r.accepted, r.reason] for r in self.audit]})
 

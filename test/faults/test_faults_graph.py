@@ -436,10 +436,12 @@ def test_controller_killed_then_restarted(tmp_path, ros_env):
              messages_lost=_messages_lost(tmp_path, bag))
 
 
-def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
-    """SIGKILL of the LLRF emulator: the plant declares it lost, applies the last forward power it
-    received for every remaining tick (the re-simulated true plant with that power reproduces the
-    recorded T_g exactly), counts the held ticks and flags 'LLRF lost' (WARN) on /diagnostics."""
+def test_llrf_lost_means_rf_off(tmp_path, ros_env):
+    """SIGKILL of the LLRF emulator: the plant declares it lost and applies *no* forward power for
+    every remaining tick (RF off, as its interlock would; issue #11) -- the re-simulated true plant
+    with P_for = 0 from the tick of the loss reproduces the recorded T_g exactly --, counts the RF-off
+    ticks and flags 'LLRF lost: RF off' (WARN) on /diagnostics. (The PID alone cannot hold the gun
+    without RF heat; the supervised recovery is test_integration_recovery.py.)"""
     n = 150
     scn = _scenario(tmp_path, n, "llrf")
     la, bag = _graph(tmp_path, ros_env, scn, {
@@ -470,19 +472,21 @@ def test_llrf_lost_holds_forward_power(tmp_path, ros_env):
     stamps, truth, act, applied = _series(bag, n)
     pfor = _by_stamp(bag, topics.FORWARD_POWER, topics.FORWARD_POWER_JOINT)
     assert max(pfor) == (k_lost - 1) * 1_000_000_000, "the LLRF answered after it was declared lost"
-    held = [pfor[s] if s < k_lost * 1_000_000_000 else pfor[(k_lost - 1) * 1_000_000_000] for s in stamps]
-    ref = _replay_truth(scn, list(applied) + [applied[-1]], held)
+    rf_off = [pfor[s] if s < k_lost * 1_000_000_000 else None for s in stamps]   # None: no LLRF answer
+    ref = _replay_truth(scn, list(applied) + [applied[-1]], rf_off)
     np.testing.assert_array_equal(truth, ref)
-    assert st["faults"]["held_forward_power_ticks"] == n - k_lost
+    assert st["faults"]["llrf_lost_rf_off_ticks"] == n - k_lost
+    assert st["faults"]["held_forward_power_ticks"] == 0
     assert st["faults"]["lost_events"] == 1
     diags = [d for d in _plant_diags(bag) if d[0] > k_lost * 1e9]
-    assert diags and all(d[1] >= 1 and "LLRF lost" in d[2] and d[3]["llrf_lost"] == "True" for d in diags), diags
+    assert diags and all(d[1] >= 1 and "LLRF lost: RF off" in d[2] and d[3]["llrf_lost"] == "True"
+                         for d in diags), diags
     sp = load_scenario(scn).inputs_at(0.0).setpoint_degC
     dev = np.abs(np.array(truth) - sp) * 1e3
-    _figures("llrf_lost_holds_forward_power", fault="LLRF emulator SIGKILL (forward power held)",
+    _figures("llrf_lost_means_rf_off", fault="LLRF emulator SIGKILL (RF off; PID alone, no supervisor)",
              detect="lost_timeout_s 4 s wall; lockstep waits at the tick in progress", lost_at_tick=k_lost,
              peak_mK_before_loss=float(np.max(dev[:k_lost])),
-             peak_mK_after_loss=float(np.max(dev[k_lost:])), held_ticks=st["faults"]["held_forward_power_ticks"],
+             peak_mK_after_loss=float(np.max(dev[k_lost:])), rf_off_ticks=st["faults"]["llrf_lost_rf_off_ticks"],
              messages_lost=_messages_lost(tmp_path, bag, ("plant",)))
 
 

@@ -1,0 +1,99 @@
+"""The supervisor's operating modes without ROS (rfgun_ros.supervision.operating) and the plant's
+heater answer (rfgun_ros.supervision.lockstep)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from rfgun_ros.loop import PlantRunner
+from rfgun_ros.model.parameters import load_nominal
+from rfgun_ros.planning.planner import OPERATION, RECOVERY, STANDBY, STARTUP
+from rfgun_ros.scenario import scenario_from_mapping
+from rfgun_ros.supervision.lockstep import HEATER, TickAnswers
+from rfgun_ros.supervision.modes import AUTO, BACKUP, HOLD, MANUAL
+from rfgun_ros.supervision.operating import (GraphPlanner, effective_mode, rf_status, shift_heater_disturbance)
+
+PARAMS = load_nominal()
+
+
+def test_rf_status_from_the_llrf_report():
+    # codes of rfgun_ros.model.rf_state.STATE_CODES: 0 off, 1 on, 2 tripped, 3 restarting
+    assert rf_status(1, 1.0) == rf_status(1.0, 1.0)
+    on = rf_status(1, 1.0)
+    assert (on.on, on.field_fraction, on.state) == (True, 1.0, "on")
+    for code in (0, 2, math.nan, 7):          # off, tripped, no report, unknown: the RF-off interval
+        st = rf_status(code, 0.5)
+        assert (st.on, st.field_fraction, st.state) == (False, 0.0, "off")
+    ramp = rf_status(3, 0.25)
+    assert (ramp.on, ramp.field_fraction, ramp.state) == (True, 0.25, "restarting")
+
+
+def test_precedence_operator_manual_and_hold_win():
+    for planner_mode in (None, OPERATION, STANDBY, RECOVERY, STARTUP):
+        assert effective_mode(MANUAL, planner_mode) == MANUAL
+        assert effective_mode(HOLD, planner_mode) == HOLD
+    assert effective_mode(AUTO, OPERATION) == AUTO and effective_mode(BACKUP, OPERATION) == BACKUP
+    assert effective_mode(AUTO, None) == AUTO
+    assert [effective_mode(m, p) for m in (AUTO, BACKUP) for p in (STANDBY, RECOVERY, STARTUP)] == \
+        ["STANDBY", "RECOVERY", "STARTUP"] * 2
+
+
+def _measure(runner: PlantRunner, code=1, field=1.0):
+    return dataclasses.replace(runner.measure(), rf_state_code=code, field_fraction=field,
+                               p_cav_W=runner.p_for_W)
+
+
+def test_graph_planner_starts_the_mpc_as_the_node_does_and_holds_the_valve_for_its_averaging():
+    """First operation: the MPC's own start (30 samples of start-up averaging at the applied valve),
+    not the planner's start_from_state -- what the MPC node does at its first activation."""
+    sc = scenario_from_mapping({"name": "t", "duration_s": 60, "sensor_noise_std_K": 0.001, "seed": 2}, where="t")
+    runner = PlantRunner(sc)
+    pl = GraphPlanner(PARAMS)
+    pl.reset(runner.valve_applied)
+    n_avg = pl.mpc.config.startup_average_samples
+    cmds = []
+    for _ in range(n_avg + 3):
+        v, h = pl.update(_measure(runner), rf_status(1, 1.0))
+        cmds.append(v)
+        runner.advance(v, runner.p_for_W, h)
+    assert pl.mode == OPERATION
+    assert cmds[:n_avg] == [cmds[0]] * n_avg == [runner.op.valve] * n_avg   # held while averaging
+    assert cmds[n_avg] != cmds[0]                                            # then the MPC moves
+
+
+def test_graph_planner_without_mpc_returns_the_applied_valve_in_operation():
+    sc = scenario_from_mapping({"name": "t", "duration_s": 60, "sensor_noise_std_K": 0.001, "seed": 2}, where="t")
+    runner = PlantRunner(sc)
+    pl = GraphPlanner(PARAMS, run_mpc=False)
+    pl.reset(runner.valve_applied)
+    for _ in range(40):
+        m = _measure(runner)
+        v, h = pl.update(m, rf_status(1, 1.0))
+        assert v == m.valve_applied and h == PARAMS.heater_fraction
+        runner.advance(v, runner.p_for_W, h)
+
+
+def test_heater_disturbance_shift_is_the_power_change():
+    pl = GraphPlanner(PARAMS)
+    mpc = pl.mpc
+    i = mpc.model.n + mpc.aug.disturbances.index("Q_heater")
+    before = mpc.kf.x_prior.copy()
+    shift_heater_disturbance(mpc, 0.01 * PARAMS.heater_max_power_W)
+    d = mpc.kf.x_prior - before
+    assert d[i] == pytest.approx(60.0) and np.count_nonzero(d) == 1
+
+
+def test_heater_answer_is_checked_like_the_valve():
+    a = TickAnswers(("setpoint", HEATER))
+    a.begin(5)
+    assert a.offer(HEATER, 4, 0.5) == "ignored"            # another tick
+    assert a.offer(HEATER, 5, 1.7) == "clamped" and a.value[HEATER] == 1.0
+    assert a.offer(HEATER, 5, 0.2) == "ignored"            # the first answer of the tick counts
+    a.begin(6)
+    assert a.offer(HEATER, 6, math.nan) == "rejected" and a.value[HEATER] is None and a.answered[HEATER]
+    a.begin(7)
+    assert a.missing() == ["setpoint", HEATER]
+    assert a.offer(HEATER, 7, -0.3) == "clamped" and a.value[HEATER] == 0.0
