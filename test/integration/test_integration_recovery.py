@@ -1,0 +1,305 @@
+"""Topic-level tests of issue #11's operating modes: real processes, real DDS on loopback, own domain.
+
+The supervised graph of ``rfgun sim`` (plant_sim with ``heater_commander: supervisor``, llrf_emulator,
+both controllers managed, supervisor with ``operating_modes``, mcap_recorder). Everything is
+checked from the bag and the nodes' stats files, against an independent answer: the same scenario
+run in one process by :func:`rfgun_ros.supervision.operating.run_graph_twin` (the planner and the
+MPC in the lockstep order of the graph). Lockstep is deterministic, so without a planner dropout
+(an input later than ``planner_wait_s``, counted) the graph is the twin bit for bit.
+
+Scenarios are shortened (trip at 60 s after the MPC's 30 s start-up; the recovery from any trip
+takes ~720 s of plant time, the hand-over back to the MPC ~1080 s after the RF returns).
+"""
+from __future__ import annotations
+
+import json
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rfgun_ros import topics
+from rfgun_ros.bag import read_messages
+from rfgun_ros.launcher import Launcher, write_params
+from rfgun_ros.planning.rig import recovery_time_s
+from rfgun_ros.scenario import load_scenario
+from rfgun_ros.supervision.operating import run_graph_twin
+
+pytestmark = pytest.mark.integration
+
+WALL_LIMIT_S = 240.0   # a bound on waiting (a hung graph), not a performance figure
+S = 1_000_000_000
+BAND_K = 0.010
+NODES = ("mcap_recorder", "llrf_emulator", "pid_controller", "mpc_controller", "supervisor", "plant_sim")
+
+
+def _scenario(tmp_path: Path, duration_s: int, name: str, rf_off=None) -> Path:
+    doc = {"format": "rfgun_ros/scenario/1", "name": name, "duration_s": duration_s, "control_period_s": 1.0,
+           "seed": 23, "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001}
+    if rf_off:
+        doc["rf_off"] = [list(w) for w in rf_off]
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    return p
+
+
+def _params(tmp_path: Path, scn: Path, plant_extra=None, supervisor_extra=None, llrf_extra=None) -> dict:
+    stats = {n: str(tmp_path / f"{n}.json") for n in NODES}
+    return {
+        "mcap_recorder": {"output": str(tmp_path / "run.mcap"), "use_sim_time": True},
+        "llrf_emulator": {"scenario": str(scn), "use_sim_time": True, "stats_file": stats["llrf_emulator"],
+                          **(llrf_extra or {})},
+        "pid_controller": {"use_sim_time": True, "initial_state": "inactive", "stats_file": stats["pid_controller"]},
+        "mpc_controller": {"use_sim_time": True, "initial_state": "inactive", "scenario": str(scn),
+                           "stats_file": stats["mpc_controller"]},
+        "supervisor": {"scenario": str(scn), "mode": "AUTO", "operating_modes": True,
+                       "stats_file": stats["supervisor"], **(supervisor_extra or {})},
+        "plant_sim": {"scenario": str(scn), "autostart": False, "linger_s": 3.0, "stats_file": stats["plant_sim"],
+                      "controller_node": ",".join(topics.COMMANDERS), "heater_commander": "supervisor",
+                      **(plant_extra or {})},
+    }
+
+
+class Watch:
+    """The test's node: tick watch, graph discovery, the plant's start service."""
+
+    def __init__(self, ros_env):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rosgraph_msgs.msg import Clock
+        self.rclpy = rclpy
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+        self.node = rclpy.create_node("recovery_probe", context=self.ctx)
+        self.t_ns = -1
+        self.node.create_subscription(Clock, topics.CLOCK, self._on_clock, topics.topic_qos(topics.CLOCK))
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def _on_clock(self, msg) -> None:
+        self.t_ns = max(self.t_ns, topics.stamp_to_ns(msg.clock))
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.01)
+
+    def wait_for(self, cond, timeout_s: float, what: str) -> None:
+        end = time.monotonic() + timeout_s
+        while not cond():
+            assert time.monotonic() < end, f"timed out waiting for {what}"
+            self.spin(0.02)
+
+    def ready(self) -> None:
+        def subs(t):
+            return {i.node_name for i in self.node.get_subscriptions_info_by_topic(t)}
+
+        def ok():
+            return all(set(t.subscribers) <= subs(t.name) for t in topics.TOPICS
+                       if t.name != topics.SHADOW_VALVE_COMMAND)
+        self.wait_for(ok, 60.0, "graph discovery")
+
+    def start_plant(self) -> None:
+        from std_srvs.srv import Trigger
+        cli = self.node.create_client(Trigger, "/plant_sim/start")
+        assert cli.wait_for_service(timeout_sec=20.0)
+        fut = cli.call_async(Trigger.Request())
+        self.wait_for(fut.done, 20.0, "/plant_sim/start")
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def watch(ros_env):
+    w = Watch(ros_env)
+    try:
+        yield w
+    finally:
+        w.close()
+
+
+def _start(tmp_path, ros_env, params: dict) -> Launcher:
+    pf = tmp_path / "params.yaml"
+    write_params(pf, params)
+    la = Launcher(tmp_path, ros_env, pf)
+    for name in NODES:
+        la.start(name, f"rfgun_ros.nodes.{name}")
+    return la
+
+
+def _finish(la: Launcher, watch: Watch) -> None:
+    plant = next(p for p in la.procs if p.name == "plant_sim")
+    end = time.monotonic() + WALL_LIMIT_S
+    while plant.proc.poll() is None:
+        assert time.monotonic() < end, "plant did not finish in time:\n" + la.tail(plant)
+        watch.spin(0.05)
+    assert plant.proc.returncode == 0, la.tail(plant)
+    la.stop_recorder_last()
+
+
+def _series(bag: Path) -> dict:
+    """Per tick (first message per stamp; re-sends are repeats): true T_g, applied valve and heater
+    (readback of tick k = applied over [k-1, k)), the supervisor's valve and heater commands, modes."""
+    out = {"t_g": {}, "valve": {}, "heater": {}, "sup_valve": {}, "heater_cmd": {}, "modes": [], "transitions": []}
+    names = [topics.TRUTH_T_G, topics.ACTUATORS, topics.VALVE_COMMAND, topics.HEATER_COMMAND,
+             topics.SUPERVISOR_MODE, topics.DIAGNOSTICS]
+    for topic, _ty, _lt, msg in read_messages(str(bag), topics=names):
+        if topic == topics.SUPERVISOR_MODE:
+            out["modes"].append(msg.data)
+            continue
+        k = topics.stamp_to_ns(msg.header.stamp) // S
+        if topic == topics.TRUTH_T_G:
+            out["t_g"].setdefault(k, msg.temperature)
+        elif topic == topics.ACTUATORS:
+            out["valve"].setdefault(k, topics.joint_value(msg, topics.VALVE_JOINT))
+            out["heater"].setdefault(k, topics.joint_value(msg, topics.HEATER_JOINT))
+        elif topic == topics.VALVE_COMMAND and msg.header.frame_id == "supervisor":
+            out["sup_valve"].setdefault(k, topics.joint_value(msg, topics.VALVE_JOINT))
+        elif topic == topics.HEATER_COMMAND:
+            out["heater_cmd"].setdefault(k, topics.joint_value(msg, topics.HEATER_JOINT))
+        elif topic == topics.DIAGNOSTICS:
+            for st in msg.status:
+                if st.name == "rfgun/supervisor/transition":
+                    v = {kv.key: kv.value for kv in st.values}
+                    out["transitions"].append((float(v["t_s"]), v["from"], v["to"]))
+    return out
+
+
+def test_rf_trip_in_the_graph_recovered_as_in_process(tmp_path, ros_env, watch):
+    """An RF trip of 10 s (scenario window 60-70 s; the interlock's reset delay and field ramp of
+    config/rf_interlock.yaml): the supervisor goes AUTO -> STANDBY (RF off) -> RECOVERY (restart)
+    -> AUTO (hand-over to the MPC), commanding valve and heater itself in between; T_g is back
+    inside +-10 mK for good, with the recovery time of the in-process twin within one sample period
+    (bit for bit the twin's trajectory when no planner input was late)."""
+    n = 1200
+    scn = _scenario(tmp_path, n, "trip", rf_off=[(60.0, 70.0)])
+    la = _start(tmp_path, ros_env, _params(tmp_path, scn))
+    try:
+        watch.ready()
+        watch.start_plant()
+        _finish(la, watch)
+    finally:
+        la.stop()
+    sc = load_scenario(scn)
+    twin_log, twin = run_graph_twin(sc)
+    t_res = sc.model_params().resonance_temperature_degC
+    ser = _series(tmp_path / "run.mcap")
+    k = np.arange(n)
+    t_g = np.array([ser["t_g"][i] for i in k])
+    rec_graph = recovery_time_s(k * 1.0, t_g, t_res, 70.0)
+    rec_twin = recovery_time_s(twin_log.t_s, twin_log.t_g_true, t_res, 70.0)
+    sup = json.loads((tmp_path / "supervisor.json").read_text())
+    plant = json.loads((tmp_path / "plant_sim.json").read_text())
+    mpc = json.loads((tmp_path / "mpc_controller.json").read_text())
+    dev = float(np.max(np.abs(t_g - twin_log.t_g_true)))
+    print(f"recovery time graph {rec_graph:.0f} s, in-process twin {rec_twin:.0f} s; max |T_g graph - twin| "
+          f"{dev * 1e3:.6f} mK; planner dropouts {sup['planner_dropouts']}; transitions {sup['transitions']}; "
+          f"planner step max {sup['planner_step_ms_max']:.1f} ms")
+    # the physics: the gun fell off (far outside the capture range) and is back for good
+    assert np.max(np.abs(t_g - t_res)) > 1.0
+    assert np.isfinite(rec_graph) and np.all(np.abs(t_g[int(70 + rec_graph):] - t_res) <= BAND_K)
+    assert abs(rec_graph - rec_twin) <= sc.control_period_s
+    if sup["planner_dropouts"] == 0:
+        np.testing.assert_array_equal(t_g, twin_log.t_g_true)
+    # the modes: in the bag (latched mode topic and transitions) and the twin's
+    assert ser["modes"] == ["AUTO", "STANDBY", "RECOVERY", "AUTO"], ser["modes"]
+    got = [(f, t) for _t, f, t in ser["transitions"]]
+    assert got[-3:] == [("AUTO", "STANDBY"), ("STANDBY", "RECOVERY"), ("RECOVERY", "AUTO")], got
+    assert [(m_from or "start", m_to) for _t, m_from, m_to in twin.planner.transitions][1:] == \
+        [("operation", "standby"), ("standby", "recovery"), ("recovery", "operation")]
+    t_standby, t_back = ser["transitions"][-3][0], ser["transitions"][-1][0]
+    assert t_standby == 60.0
+    # the supervisor commanded the valve exactly in its own modes, the heater every tick
+    assert sorted(ser["sup_valve"]) == list(range(int(t_standby), int(t_back)))
+    assert sorted(ser["heater_cmd"]) == list(range(n))
+    assert max(ser["heater_cmd"].values()) == 1.0        # full heating in the recovery
+    # the heater applied is the supervisor's command of the tick before (slew within the plant's limit)
+    assert all(ser["heater"][i + 1] == ser["heater_cmd"][i] for i in range(n - 1))
+    assert plant["faults"]["rate_limited_heater_command"] == 0 and plant["faults"]["rate_limited_valve_command"] == 0
+    assert mpc["handovers_from_planner"] == 1
+    # bumpless hand-over: the MPC's first move from the applied valve within the slew limit
+    v = np.array([ser["valve"][i] for i in k])
+    assert abs(v[int(t_back) + 1] - v[int(t_back)]) <= 0.05
+
+
+def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
+    """SIGKILL of the LLRF emulator in the supervised graph: the plant sees RF off (no forward power,
+    not a held one), the supervisor plans the RF off (STANDBY); the LLRF restarted (initial state
+    tripped) comes back through its state machine (reset delay, field ramp) and the supervisor
+    recovers the gun: back inside +-10 mK for good. Figures for docs/faults.md printed."""
+    n = 1150
+    scn = _scenario(tmp_path, n, "llrf_kill")
+    params = _params(tmp_path, scn, plant_extra={"answer_timeout_s": 0.5, "lost_timeout_s": 4.0,
+                                                 "lost_tick_period_s": 0.02},
+                     supervisor_extra={"llrf_lost_timeout_s": 4.0})
+    la = _start(tmp_path, ros_env, params)
+    restarted_at = None
+    try:
+        watch.ready()
+        watch.start_plant()
+        watch.wait_for(lambda: watch.t_ns >= 50 * S, 120.0, "tick 50")
+        llrf = next(p for p in la.procs if p.name == "llrf_emulator")
+        llrf.stopped = True
+        llrf.proc.send_signal(signal.SIGKILL)
+        llrf.proc.wait(timeout=10)
+        killed_at = watch.t_ns // S
+        watch.wait_for(lambda: watch.t_ns >= (killed_at + 20) * S, 120.0, "20 ticks without the LLRF")
+        # the restarted LLRF: interlock tripped, its reset delay counted from its first pulse
+        params["llrf_emulator"]["initial_rf_state"] = "tripped"
+        params["llrf_emulator"]["stats_file"] = str(tmp_path / "llrf2.json")
+        pf2 = tmp_path / "params_llrf2.yaml"
+        write_params(pf2, params)
+        la.params_file = pf2
+        restarted_at = watch.t_ns // S
+        la.start("llrf_emulator", "rfgun_ros.nodes.llrf_emulator")
+        _finish(la, watch)
+    finally:
+        la.stop()
+    plant = json.loads((tmp_path / "plant_sim.json").read_text())
+    sup = json.loads((tmp_path / "supervisor.json").read_text())
+    ev = [(k, e) for k, e, _d in plant["events"]]
+    lost = [k for k, e in ev if e == "forward_power_lost"]
+    back = [k for k, e in ev if e == "forward_power_back"]
+    assert len(lost) == 1 and len(back) == 1 and lost[0] < back[0], ev
+    k_lost, k_back = lost[0], back[0]
+    assert abs(k_lost - killed_at) <= 3
+    assert plant["faults"]["llrf_lost_rf_off_ticks"] == k_back - k_lost
+    assert plant["faults"]["held_forward_power_ticks"] == 0
+    bag = tmp_path / "run.mcap"
+    pfor = {}
+    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.FORWARD_POWER]):
+        pfor.setdefault(topics.stamp_to_ns(msg.header.stamp) // S, topics.joint_value(msg, topics.FORWARD_POWER_JOINT))
+    # nobody answered while lost (the restarted LLRF's first answers may come a few ticks before
+    # the plant, racing on, takes one of them for its tick: "back")
+    assert not any(k_lost <= k < restarted_at for k in pfor)
+    ser = _series(bag)
+    k = np.arange(n)
+    t_g = np.array([ser["t_g"][i] for i in k])
+    t_res = load_scenario(scn).model_params().resonance_temperature_degC
+    dev = np.abs(t_g - t_res)
+    # the RF state after the return: tripped, then restarting (delay from its first pulse)
+    states = {}
+    for _t, _ty, _lt, msg in read_messages(str(bag), topics=[topics.LLRF_RF_STATE]):
+        states.setdefault(topics.stamp_to_ns(msg.header.stamp) // S, int(topics.joint_value(msg, "rf_state_code")))
+    # (the plant, racing at lost_tick_period_s, may see the restarted LLRF's answers only a few
+    # ticks after its first one: its first states are RF off for the plant as well)
+    after = [states[i] for i in sorted(states) if i >= k_lost]
+    assert after[0] == 2 and 3 in after and after[-1] == 1, after[:20]
+    t_first = min(i for i in sorted(states) if i >= k_lost)
+    t_ramp = min(i for i in sorted(states) if i >= k_lost and states[i] == 3)
+    assert t_ramp - t_first == round(load_scenario(scn).rf_interlock.restart_delay_s)
+    rec = recovery_time_s(k * 1.0, t_g, t_res, float(k_back))
+    assert np.isfinite(rec), f"not back: last |T_g - T_res| {dev[-1] * 1e3:.1f} mK"
+    assert np.all(dev[int(k_back + rec):] <= BAND_K)
+    assert {"STANDBY", "RECOVERY"} <= set(ser["modes"]), ser["modes"]
+    assert sup["llrf_lost_ticks"] >= k_back - k_lost - 1
+    print(f"FAULTS-ROW llrf_killed: lost_at_tick {k_lost}, back_at_tick {k_back} (restarted at ~{restarted_at}), "
+          f"rf_off_ticks {plant['faults']['llrf_lost_rf_off_ticks']}, first_state_tick {t_first}, ramp_start_tick {t_ramp}, "
+          f"peak_mK {np.max(dev) * 1e3:.1f}, recovered_s_after_back {rec:.0f}, "
+          f"final_mK {dev[-1] * 1e3:.2f}, modes {ser['modes']}")
