@@ -110,6 +110,19 @@ class Watch:
         fut = cli.call_async(Trigger.Request())
         self.wait_for(fut.done, 20.0, "/plant_sim/start")
 
+    def set(self, node: str, **values):
+        """One atomic set_parameters call on ``node``; returns the SetParametersResult."""
+        from rcl_interfaces.srv import SetParametersAtomically
+        from rclpy.parameter import Parameter
+        cli = self.node.create_client(SetParametersAtomically, f"/{node}/set_parameters_atomically")
+        assert cli.wait_for_service(timeout_sec=20.0), node
+        req = SetParametersAtomically.Request()
+        req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        fut = cli.call_async(req)
+        self.wait_for(fut.done, 20.0, f"set_parameters on {node}")
+        self.node.destroy_client(cli)
+        return fut.result().result
+
     def close(self) -> None:
         self.ex.shutdown()
         self.node.destroy_node()
@@ -307,3 +320,45 @@ def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
           f"rf_on_t {t_on:.0f}, "
           f"peak_mK {np.max(dev) * 1e3:.1f}, recovered_s_after_back {rec:.0f}, "
           f"final_mK {dev[-1] * 1e3:.2f}, modes {ser['modes']}")
+
+
+def test_manual_heater_rate_limited_and_foreign_heater_commands_ignored(tmp_path, ros_env, watch):
+    """#12's manual heater now that the plant has a heater input: refused outside MANUAL (audited),
+    in MANUAL the applied heater moves from its value at entry to ``manual_heater`` by exactly
+    ``manual_heater_step`` per tick; heater commands of another node are counted and never applied."""
+    from sensor_msgs.msg import JointState
+    n = 160
+    scn = _scenario(tmp_path, n, "heater")
+    la = _start(tmp_path, ros_env, _params(tmp_path, scn, plant_extra={"answer_timeout_s": 2.0}))
+    intruder = watch.node.create_publisher(JointState, topics.HEATER_COMMAND, topics.topic_qos(topics.HEATER_COMMAND))
+    try:
+        watch.ready()
+        watch.start_plant()
+        watch.wait_for(lambda: watch.t_ns >= 20 * S, 120.0, "tick 20")
+        refused = watch.set("supervisor", manual_heater=0.3)
+        assert not refused.successful and "not MANUAL" in refused.reason
+        ok = watch.set("supervisor", mode="MANUAL", manual_heater=0.3)
+        assert ok.successful, ok.reason
+        t_req = watch.t_ns // S
+        for _ in range(5):      # a foreign heater command: counted, never applied
+            intruder.publish(topics.joint_state(watch.t_ns, [topics.HEATER_JOINT], [1.0], frame_id="recovery_probe"))
+            watch.spin(0.05)
+        _finish(la, watch)
+    finally:
+        la.stop()
+    plant = json.loads((tmp_path / "plant_sim.json").read_text())
+    assert plant["faults"]["foreign_heater_command"] == 5
+    ser = _series(tmp_path / "run.mcap")
+    h = np.array([ser["heater"][i] for i in range(n)])
+    h0 = load_scenario(scn).inputs_at(0.0).heater_fraction
+    steps = np.diff(h)
+    moving = np.nonzero(steps)[0]
+    assert len(moving) > 0 and moving[0] >= t_req - 1
+    assert np.all(h[:moving[0] + 1] == h0)                           # the scenario's heater before
+    ramp = steps[moving[0]:moving[0] + int(round((0.3 - h0) / 0.01))]
+    np.testing.assert_allclose(ramp, 0.01, rtol=0, atol=1e-12)       # manual_heater_step per tick
+    assert h[-1] == pytest.approx(0.3, abs=1e-12)
+    assert plant["faults"]["rate_limited_heater_command"] == 0
+    sup = json.loads((tmp_path / "supervisor.json").read_text())
+    audit = [(a[2], a[4]) for a in sup["audit"] if a[2] == "manual_heater"]
+    assert audit == [("manual_heater", False), ("manual_heater", True)], audit
