@@ -108,7 +108,8 @@ class MpcControllerNode(ControllerNode):
         self.tuning_dirty = False
         # issue #11: the supervisor's mode in effect, and the state reconstruction for a hand-over
         self.heard_mode = ""
-        self.create_subscription(String, topics.SUPERVISOR_MODE, self._on_mode, topics.topic_qos(topics.SUPERVISOR_MODE))
+        self.create_subscription(String, topics.SUPERVISOR_MODE, self._on_mode,
+                                 topics.topic_qos(topics.SUPERVISOR_MODE))
         self.recon = None
         self.handover_from_planner = False
         self.handover_pending = False
@@ -307,8 +308,8 @@ class MpcControllerNode(ControllerNode):
                                   "alarm_ticks": self.residual_alarm_ticks}, part="model")
 
     def extra_stats(self) -> dict:
-        return {"residual_alarm_ticks": self.residual_alarm_ticks, "residual_first_alarm_s": self.residual_first_alarm_s,
-                "handovers_from_planner": self.handovers}
+        return {"residual_alarm_ticks": self.residual_alarm_ticks,
+                "residual_first_alarm_s": self.residual_first_alarm_s, "handovers_from_planner": self.handovers}
 
 
 def main(args=None) -> int:

@@ -19,7 +19,8 @@ applies no forward power, not the last one, and says so on /diagnostics. When it
 is back and lockstep waits for it as before (a restarted LLRF comes back through its own state
 machine: ``initial_rf_state`` tripped, then restart delay and field ramp). The heater
 (``heater_commander``, /rfgun/heater/command) is checked like the valve; without a heater
-commander the scenario's heater is applied, as before. ``sensor_faults`` injects sensor faults into the published readings (tests, drills).
+commander the scenario's heater is applied, as before. ``sensor_faults`` injects sensor faults into
+the published readings (tests, drills).
 """
 from __future__ import annotations
 

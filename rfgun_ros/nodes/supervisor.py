@@ -689,6 +689,9 @@ class Supervisor(ParamNode):
         """One input of tick ``t_ns`` (it may come before /clock t_k has been handled)."""
         if not self.ops or t_ns < self.t_ns:
             return
+        if t_ns not in self.plan_data and len(self.plan_data) > 4:
+            for k in [k for k in self.plan_data if k < self.t_ns]:    # (MANUAL/HOLD: not planned)
+                del self.plan_data[k]
         d = self.plan_data.setdefault(t_ns, {"_keys": set()})
         if key in d["_keys"]:
             return           # a re-sent tick: the first one counts

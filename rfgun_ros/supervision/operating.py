@@ -25,7 +25,7 @@ import math
 
 from rfgun_ros.planning.planner import OPERATION, RECOVERY, STANDBY, STARTUP, RecoveryPlanner
 from rfgun_ros.planning.rig import RfStatus
-from rfgun_ros.supervision.modes import AUTO, BACKUP, HOLD, MANUAL
+from rfgun_ros.supervision.modes import HOLD, MANUAL
 
 #: the supervisor's names of the planner's modes (on /rfgun/supervisor/mode)
 PLANNER_MODE_NAMES = {STANDBY: "STANDBY", RECOVERY: "RECOVERY", STARTUP: "STARTUP"}
@@ -129,5 +129,5 @@ def run_graph_twin(scenario, params=None):
     return log, twin
 
 
-__all__ = ["AUTO", "BACKUP", "GraphPlanner", "GraphTwin", "PLANNER_MODE_NAMES", "SUPERVISOR_MODES",
+__all__ = ["GraphPlanner", "GraphTwin", "PLANNER_MODE_NAMES", "SUPERVISOR_MODES",
            "effective_mode", "make_planner", "rf_status", "run_graph_twin", "shift_heater_disturbance"]

@@ -316,7 +316,8 @@ def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
     assert {"STANDBY", "RECOVERY"} <= set(ser["modes"]), ser["modes"]
     assert sup["llrf_lost_ticks"] >= k_back - k_lost - 1
     print(f"FAULTS-ROW llrf_killed: lost_at_tick {k_lost}, back_at_tick {k_back} (restarted at ~{restarted_at}), "
-          f"rf_off_ticks {plant['faults']['llrf_lost_rf_off_ticks']}, first_pulse_t {t_first:.0f}, ramp_t {t_ramp:.0f}, "
+          f"rf_off_ticks {plant['faults']['llrf_lost_rf_off_ticks']}, first_pulse_t {t_first:.0f}, "
+          f"ramp_t {t_ramp:.0f}, "
           f"rf_on_t {t_on:.0f}, "
           f"peak_mK {np.max(dev) * 1e3:.1f}, recovered_s_after_back {rec:.0f}, "
           f"final_mK {dev[-1] * 1e3:.2f}, modes {ser['modes']}")
