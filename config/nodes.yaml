@@ -67,6 +67,13 @@ plant_sim:
     # injected sensor faults 'sensor:kind:start_s:end_s;...', kind in nan|inf|range|frozen|dropout
     # (plant s; tests and drills) [read-only]
     sensor_faults: ""
+    # node whose heater commands (/rfgun/heater/command, frame_id) are applied; lockstep then waits
+    # for its heater answer of each tick like the set point (rfgun sim: supervisor). '' = no heater
+    # commands: the scenario's heater, as before issue #11 [read-only]
+    heater_commander: ""
+    # largest change of the applied heater per tick, fraction of full power (0 = none): one garbage
+    # command moves it by at most 600 W (rfgun_ros.loop.DEFAULT_MAX_HEATER_STEP) [read-only]
+    max_heater_step: 0.1
     # largest change of the applied valve per tick, fraction of the stroke (the drive's slew limit;
     # 0 = none): one tick of a garbage command of 1.0 would collapse the gun (docs/faults.md) [read-
     # only]
@@ -322,9 +329,28 @@ supervisor:
     # MANUAL: largest valve move per tick, fraction of the stroke (a tenth of the drive's slew limit
     # max_valve_step 0.05: an operator's move costs a few mK, not a jump) [read-only]
     manual_valve_step: 0.005
-    # MANUAL: heater fraction; refused while plant_sim has no heater actuator input (issue #11); -1
-    # = not requested
+    # MANUAL: heater target, fraction 0..1 of 6 kW (-1 = the applied heater at entry); approached at
+    # most manual_heater_step per tick
     manual_heater: -1.0
+    # MANUAL: largest heater move per tick, fraction of full power (60 W per s: a tenth of
+    # plant_sim's slew limit max_heater_step 0.1, as manual_valve_step is of the valve's) [read-
+    # only]
+    manual_heater_step: 0.01
+    # issue #11: in AUTO/BACKUP run the recovery planner (standby with the RF off, recovery after a
+    # restart, start-up) and command the heater every tick (needs plant_sim heater_commander =
+    # supervisor and lockstep-answered controllers; rfgun sim and the launch file turn it on);
+    # false: #12's modes only [read-only]
+    operating_modes: false
+    # plant parameter YAML of the planner's model ('' = the scenario's, or the nominal one; the
+    # MPC's model_params_file) [read-only]
+    model_params_file: ""
+    # wall s to wait for the tick's sensors and LLRF report before answering it without a planner
+    # step (a dropout: the last decision and commands are held)
+    planner_wait_s: 1.0
+    # wall s without the LLRF's report of the tick (or at once when the LLRF is gone from the graph)
+    # after which the LLRF counts as lost: the tick is planned with the RF off, as plant_sim applies
+    # it (its lost_timeout_s), and later ticks do not wait for the LLRF until it reports again
+    llrf_lost_timeout_s: 30.0
     # who asks: set it in the same set_parameters call as the request, or just before it (it then
     # counts for that one request); else 'ros2-param'
     requested_by: "ros2-param"
