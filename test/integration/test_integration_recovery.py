@@ -7,7 +7,9 @@ run in one process by :func:`rfgun_ros.supervision.operating.run_graph_twin` (th
 MPC in the lockstep order of the graph). Lockstep is deterministic, so without a planner dropout
 (an input later than ``planner_wait_s``, counted) the graph is the twin bit for bit.
 
-Scenarios are shortened (trip at 60 s after the MPC's 30 s start-up; the recovery from any trip
+The two recovery tests are marked ``slow`` (about 2 min each on the shared 2-core machine: a
+recovery takes ~720 s of plant time, the hand-over ~1080 s after the RF returns, and nothing
+shorter shows it). Scenarios are shortened (trip at 60 s after the MPC's 30 s start-up; the recovery from any trip
 takes ~720 s of plant time, the hand-over back to the MPC ~1080 s after the RF returns).
 """
 from __future__ import annotations
@@ -185,6 +187,8 @@ def _series(bag: Path) -> dict:
     return out
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(900)   # 1200 ticks of graph plus the in-process twin: ~130 s at load 26 on 2 cores
 def test_rf_trip_in_the_graph_recovered_as_in_process(tmp_path, ros_env, watch):
     """An RF trip of 10 s (scenario window 60-70 s; the interlock's reset delay and field ramp of
     config/rf_interlock.yaml): the supervisor goes AUTO -> STANDBY (RF off) -> RECOVERY (restart)
@@ -241,6 +245,8 @@ def test_rf_trip_in_the_graph_recovered_as_in_process(tmp_path, ros_env, watch):
     assert mpc["handovers_from_planner"] == 1
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(900)   # 1150 ticks of graph: ~145 s at load 37 on 2 cores
 def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
     """SIGKILL of the LLRF emulator in the supervised graph: the plant sees RF off (no forward power,
     not a held one), the supervisor plans the RF off (STANDBY); the LLRF restarted (initial state
