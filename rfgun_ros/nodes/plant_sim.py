@@ -221,7 +221,7 @@ class PlantSim(ParamNode):
         self.last_valve = self.runner.valve_applied
         self.last_pfor = self.runner.p_for_W
         self.wait_since = 0.0
-        self.missed = {"valve_command": 0, "forward_power": 0, "heater_command": 0}
+        self.missed = {"valve_command": 0, "forward_power": 0}   # (+ heater_command when missed)
         self.resent = 0
         self.missed_ticks: list = []
         # ---- fault handling state (docs/faults.md) ----
