@@ -122,7 +122,8 @@ class Supervisor(ParamNode):
                                 "without a planner step (a dropout: the last decision and commands are held)",
                                 positive),
         "llrf_lost_timeout_s": Param(30.0, "wall s without the LLRF's report of the tick (or at once when the "
-                                     "LLRF is gone from the graph) after which the LLRF counts as lost: the "
+                                     "LLRF, having reported before, is gone from the graph; before its first "
+                                     "report only this time-out counts) after which the LLRF counts as lost: the "
                                      "tick is planned with the RF off, as plant_sim applies it (its "
                                      "lost_timeout_s), and later ticks do not wait for the LLRF until it reports "
                                      "again", positive),
@@ -727,6 +728,7 @@ class Supervisor(ParamNode):
         self.plan_dropouts = 0
         self.plan_step_max_s = 0.0
         self.llrf_lost = False            # the LLRF's report did not come: planned as RF off
+        self.llrf_reported = False        # an RF state report has come (the "gone" shortcut is valid)
         self.llrf_lost_ticks = 0
         if not self.managed:
             return
@@ -781,6 +783,8 @@ class Supervisor(ParamNode):
         d = self.plan_data.setdefault(t_ns, {"_keys": set()})
         if key in d["_keys"]:
             return           # a re-sent tick: the first one counts
+        if key == "rf_state":
+            self.llrf_reported = True
         if key == "rf_state" and self.llrf_lost:
             self.llrf_lost = False
             self.get_logger().warning(f"t = {t_ns * 1e-9:.1f} s: the LLRF reports again")
@@ -810,7 +814,11 @@ class Supervisor(ParamNode):
             return
         if missing and missing <= llrf_keys and not self.llrf_lost:
             waited = time.monotonic() - (self.plan_wait[1] - self.p("planner_wait_s"))
-            if self.count_publishers(topics.LLRF_RF_STATE) == 0 or waited > self.p("llrf_lost_timeout_s"):
+            # "gone from the graph" only once it has reported: before its first report the
+            # supervisor may simply not have discovered its publisher yet (start race on a loaded
+            # host), so at start only llrf_lost_timeout_s declares it lost
+            gone = self.llrf_reported and self.count_publishers(topics.LLRF_RF_STATE) == 0
+            if gone or waited > self.p("llrf_lost_timeout_s"):
                 self.llrf_lost = True
                 self.get_logger().error(f"t = {t_ns * 1e-9:.1f} s: no LLRF report for {waited:.1f} s wall: LLRF "
                                         "lost, planned as RF off (the plant applies no forward power)")
