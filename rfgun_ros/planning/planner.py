@@ -231,7 +231,7 @@ class RecoveryPlanner:
         settled = (self._inside >= cfg.handover_ticks and abs(dev) <= cfg.handover_K
                    and abs(est.x[2] - self.valve_op * rf.field_fraction ** 2) <= cfg.handover_valve_dev)
         prev = self.mode
-        mode = decide_mode(prev, rf, t_g, self.t_res, settled=settled)
+        mode = self._decide_mode(prev, rf, t_g, settled)
         if mode != prev:
             self.transitions.append((m.t_s, prev, mode))
             log.info("t = %.0f s: mode %s -> %s (T_g - T_res = %.1f mK, RF %s f=%.2f)", m.t_s, prev, mode,
@@ -258,6 +258,11 @@ class RecoveryPlanner:
         return valve, heater
 
     # ---- modes ------------------------------------------------------------------------------
+    def _decide_mode(self, prev: str | None, rf: RfStatus, t_g: float, settled: bool) -> str:
+        """This tick's mode (:func:`decide_mode` on the estimated ``t_g``, degC); a subclass may
+        refine the rule (the node graph's: rfgun_ros.supervision.operating.GraphPlanner)."""
+        return decide_mode(prev, rf, t_g, self.t_res, settled=settled)
+
     def _enter(self, mode: str, prev: str | None, m, est: Estimate) -> None:
         cfg = self.cfg
         if mode == OPERATION:

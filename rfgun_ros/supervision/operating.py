@@ -14,6 +14,17 @@ re-implemented here):
   :func:`shift_heater_disturbance`), not by the planner's command. With ``run_mpc`` (in-process)
   the planner's own MPC computes the valve in operation: the in-process twin of the graph
   (:func:`run_graph_twin`); without (the supervisor node) it returns the applied valve there.
+* :func:`graph_decide_mode` -- the graph's rule for leaving operation: in the graph, operation is
+  the operator's controller (any MPC variant, or the PID), which holds the gun wherever its set
+  point and its own accuracy put it inside the amplitude loop's capture range (an operator's set
+  point step, the paper variant's offsets). The planner takes over from it only on a large-signal
+  condition: the RF off or tripped (standby), or |T_g - T_res| beyond the capture half-width at
+  the tick's field fraction (:func:`~rfgun_ros.planning.planner.capture_half_width_K`, 38.5 mK at
+  full field) plus :data:`CAPTURE_MARGIN_K`. The in-process planner's 25 mK
+  (``ModeThresholds.exit_operation_K``, with its own offset-free MPC held on the resonance) is not
+  used here: a take-over inside the small-signal band lands the gun at T_res and hands it back to
+  a controller that moves it away again (measured: the paper variant in
+  test_mpc_offset_free_vs_paper_on_topics was taken over at +29 mK, 4 s after the start).
 * :func:`effective_mode` -- the precedence of the operator's modes (#12) and the planner's: MANUAL
   and HOLD requested by the operator win (the planner is not stepped); in AUTO and BACKUP the
   planner decides, and its ``operation`` is the operator's mode (AUTO: MPC, BACKUP: PID), its
@@ -23,7 +34,9 @@ from __future__ import annotations
 
 import math
 
-from rfgun_ros.planning.planner import OPERATION, RECOVERY, STANDBY, STARTUP, RecoveryPlanner
+from rfgun_ros.model.parameters import PlantParams
+from rfgun_ros.planning.planner import (OPERATION, RECOVERY, STANDBY, STARTUP, RecoveryPlanner, capture_half_width_K,
+                                        decide_mode)
 from rfgun_ros.planning.rig import RfStatus
 from rfgun_ros.supervision.modes import HOLD, MANUAL
 
@@ -31,6 +44,11 @@ from rfgun_ros.supervision.modes import HOLD, MANUAL
 PLANNER_MODE_NAMES = {STANDBY: "STANDBY", RECOVERY: "RECOVERY", STARTUP: "STARTUP"}
 SUPERVISOR_MODES = tuple(PLANNER_MODE_NAMES.values())
 _RF_STATES = {0: "off", 1: "on", 2: "tripped", 3: "restarting"}
+#: K beyond the capture half-width before the planner takes over from operation with the RF on:
+#: five standard deviations of the shipped sensor noise (1 mK), so that a gun held at the edge of
+#: the capture range is not taken over on noise (beyond the edge the field is not held and the
+#: interlock trips within trip_after_unheld_pulses anyway: standby, then recovery)
+CAPTURE_MARGIN_K = 0.005
 
 
 def rf_status(code: float, field_fraction: float) -> RfStatus:
@@ -43,6 +61,18 @@ def rf_status(code: float, field_fraction: float) -> RfStatus:
     if state in ("off", "tripped"):
         return RfStatus(False, 0.0, "off")
     return RfStatus(True, f, state)     # (restarting: the ramp runs, paused while the field is not held)
+
+
+def graph_decide_mode(prev: str | None, rf: RfStatus, t_g: float, t_res: float, params: PlantParams, *,
+                      settled: bool, margin_K: float = CAPTURE_MARGIN_K) -> str:
+    """The planner's mode for this tick in the node graph (module docstring): as
+    :func:`~rfgun_ros.planning.planner.decide_mode`, except that operation with the RF on is left
+    (for recovery) only when |``t_g`` - ``t_res``| (K; both degC) exceeds the capture half-width at
+    the field fraction ``rf.field_fraction`` plus ``margin_K`` (K)."""
+    if prev == OPERATION and rf.on:
+        limit_K = capture_half_width_K(params, rf.field_fraction) + margin_K
+        return OPERATION if abs(t_g - t_res) <= limit_K else RECOVERY
+    return decide_mode(prev, rf, t_g, t_res, settled=settled)
 
 
 def effective_mode(operator_mode: str, planner_mode: str | None) -> str:
@@ -70,6 +100,9 @@ class GraphPlanner(RecoveryPlanner):
         self.run_mpc = run_mpc
         self._readback_heater = math.nan
         super().__init__(params, **kw)
+
+    def _decide_mode(self, prev, rf, t_g, settled) -> str:
+        return graph_decide_mode(prev, rf, t_g, self.t_res, self.params, settled=settled)
 
     def _enter(self, mode, prev, m, est) -> None:
         self._readback_heater = math.nan
@@ -129,5 +162,5 @@ def run_graph_twin(scenario, params=None):
     return log, twin
 
 
-__all__ = ["GraphPlanner", "GraphTwin", "PLANNER_MODE_NAMES", "SUPERVISOR_MODES",
-           "effective_mode", "make_planner", "rf_status", "run_graph_twin", "shift_heater_disturbance"]
+__all__ = ["CAPTURE_MARGIN_K", "GraphPlanner", "GraphTwin", "PLANNER_MODE_NAMES", "SUPERVISOR_MODES",
+           "effective_mode", "graph_decide_mode", "make_planner", "rf_status", "run_graph_twin", "shift_heater_disturbance"]

@@ -218,7 +218,13 @@ def test_recorder_sigterm_mid_run_leaves_complete_bag(tmp_path, ros_env):
 def test_mpc_offset_free_vs_paper_on_topics(tmp_path, ros_env):
     """Topic level (real processes): after a cold-water step with 10 % model mismatch the
     offset-free MPC leaves a steady offset below 0.5 mK; the paper's MPC (no integral action)
-    keeps an offset, as the paper reports (Sec. 5.2)."""
+    keeps an offset, as the paper reports (Sec. 5.2). With the RF interlock the paper MPC's start on
+    the mismatched plant heats the gun beyond the capture range and trips the RF within seconds, on
+    its own: the graph equals the in-process loop of the paper MPC alone (no supervisor planner) up
+    to and including that trip, and the supervisor's operating modes leave AUTO only then (STANDBY
+    at the trip: no take-over inside the capture range, rfgun_ros.supervision.operating)."""
+    from rfgun_ros.control.config import load_mpc_config
+    from rfgun_ros.control.mpc import MpcController
     doc = {"format": "rfgun_ros/scenario/1", "name": "mpc_it", "duration_s": 1500, "seed": 9,
            "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
            "plant_mismatch": {"tank_volume_m3": 1.1, "k_pipe_gun_W_K": 0.9, "valve_max_flow_m3_s": 1.1},
@@ -236,6 +242,20 @@ def test_mpc_offset_free_vs_paper_on_topics(tmp_path, ros_env):
         s = read_run(run / "run.mcap")
         tail = s.t_s >= s.t_s[-1] - 300.0           # the last 5 min: steady state
         offsets[variant] = abs(float(np.mean(s.t_g_true[tail] - s.setpoint[tail])))
+        sc = load_scenario(scn)
+        ref = run_closed_loop(sc, MpcController(load_mpc_config(variant=variant), sc.model_params()))
+        trips = np.flatnonzero(np.asarray(ref.rf_state_code) == 2)
+        transitions = _stats(run, "supervisor")["transitions"]
+        if variant == "offset_free":
+            assert len(trips) == 0
+            np.testing.assert_array_equal(s.t_g_true, ref.t_g_true)    # operation unchanged by the modes
+            assert [(f, t) for _t, f, t, _why in transitions] == [("start", "AUTO")], transitions
+        else:
+            k_trip = int(trips[0])
+            assert k_trip < 30, k_trip                  # the paper MPC's own trip, right after the start
+            np.testing.assert_array_equal(s.t_g_true[:k_trip + 1], ref.t_g_true[:k_trip + 1])
+            first = transitions[1]
+            assert (first[1], first[2]) == ("AUTO", "STANDBY") and first[0] <= k_trip, transitions
     assert offsets["offset_free"] < 0.5e-3, offsets
     assert offsets["paper"] > 2e-3, offsets
 

@@ -10,11 +10,13 @@ import pytest
 
 from rfgun_ros.loop import PlantRunner
 from rfgun_ros.model.parameters import load_nominal
-from rfgun_ros.planning.planner import OPERATION, RECOVERY, STANDBY, STARTUP
+from rfgun_ros.planning.planner import OPERATION, RECOVERY, STANDBY, STARTUP, decide_mode
+from rfgun_ros.planning.rig import RfStatus
 from rfgun_ros.scenario import scenario_from_mapping
 from rfgun_ros.supervision.lockstep import HEATER, TickAnswers
 from rfgun_ros.supervision.modes import AUTO, BACKUP, HOLD, MANUAL
-from rfgun_ros.supervision.operating import (GraphPlanner, effective_mode, rf_status, shift_heater_disturbance)
+from rfgun_ros.supervision.operating import (CAPTURE_MARGIN_K, GraphPlanner, effective_mode, graph_decide_mode,
+                                             rf_status, shift_heater_disturbance)
 
 PARAMS = load_nominal()
 
@@ -39,6 +41,41 @@ def test_precedence_operator_manual_and_hold_win():
     assert effective_mode(AUTO, None) == AUTO
     assert [effective_mode(m, p) for m in (AUTO, BACKUP) for p in (STANDBY, RECOVERY, STARTUP)] == \
         ["STANDBY", "RECOVERY", "STARTUP"] * 2
+
+
+def test_graph_leaves_operation_only_beyond_the_capture_range():
+    """The graph's rule: with the RF on, operation (the operator's controller) is left for recovery
+    only beyond the amplitude loop's capture half-width (eq. (15), (18): sqrt(P_max/(f^2 P_0) - 1)
+    / |alpha|, computed here from the parameters, not taken from the planner) plus the margin; the
+    in-process planner's 25 mK is not used (the paper variant's +29 mK stays in operation)."""
+    t_res = PARAMS.resonance_temperature_degC
+    on = RfStatus(True, 1.0, "on")
+
+    def half_width(f):
+        return math.sqrt(PARAMS.klystron_max_power_W / (f * f * PARAMS.forward_power_W) - 1.0) / \
+            abs(PARAMS.detuning_coeff_per_K)
+    edge = half_width(1.0) + CAPTURE_MARGIN_K
+    assert 0.038 < half_width(1.0) < 0.039 and CAPTURE_MARGIN_K == 0.005
+    for dev in (0.029, -0.029, 0.038, -0.038, edge - 1e-6, -(edge - 1e-6)):
+        assert graph_decide_mode(OPERATION, on, t_res + dev, t_res, PARAMS, settled=False) == OPERATION, dev
+        # (the in-process planner's rule would have left at 25 mK)
+        assert decide_mode(OPERATION, on, t_res + dev, t_res, settled=False) == RECOVERY, dev
+    for dev in (edge + 1e-6, -(edge + 1e-6), 0.5, -2.0):
+        assert graph_decide_mode(OPERATION, on, t_res + dev, t_res, PARAMS, settled=False) == RECOVERY, dev
+    # at a lower field fraction the capture range is wider: 60 mK stays at f = 0.5
+    half = RfStatus(True, 0.5, "on")
+    assert half_width(0.5) + CAPTURE_MARGIN_K > 0.060
+    assert graph_decide_mode(OPERATION, half, t_res - 0.060, t_res, PARAMS, settled=False) == OPERATION
+    # RF off or tripped: standby at once, wherever the gun is
+    off = RfStatus(False, 0.0, "off")
+    for dev in (0.0, 0.003, -0.029):
+        assert graph_decide_mode(OPERATION, off, t_res + dev, t_res, PARAMS, settled=False) == STANDBY
+    # the other transitions are the planner's own
+    for prev in (None, STANDBY, RECOVERY, STARTUP):
+        for rf in (on, off, half):
+            for dev, settled in ((0.0, True), (0.0, False), (-0.5, False), (-3.0, False)):
+                assert graph_decide_mode(prev, rf, t_res + dev, t_res, PARAMS, settled=settled) == \
+                    decide_mode(prev, rf, t_res + dev, t_res, settled=settled)
 
 
 def _measure(runner: PlantRunner, code=1, field=1.0):
