@@ -29,8 +29,10 @@ def test_rf_trip_on_topics_equals_in_process(tmp_path, ros_env):
     scn = tmp_path / "trip.yaml"
     scn.write_text(yaml.safe_dump(doc), encoding="utf-8")
     run = tmp_path / "run"
+    # the LLRF's topics against the plain PID loop: the supervisor's operating modes (on in rfgun sim,
+    # which would take over at the trip; their own graph test: test_integration_recovery.py) off
     cmd = [sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", "pid", "--run-dir", str(run),
-           "--no-plot"]
+           "--no-plot", "--param", "supervisor.operating_modes=false", "--param", "plant_sim.heater_commander=''"]
     res = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=SIM_TIMEOUT_S)
     assert res.returncode == 0, f"rfgun sim failed ({res.returncode}):\n{res.stdout}\n{res.stderr}"
     bag = run / "run.mcap"
