@@ -76,8 +76,7 @@ def _graph(context):
                       parameters=[{'scenario': arg['scenario'], 'use_sim_time': False,
                                    'stats_file': stats['supervisor'], 'mode': 'AUTO' if ctrl == 'mpc' else 'BACKUP',
                                    'manage_controllers': True, 'operating_modes': True,
-                                   'model_params_file': arg['model_params_file'] or arg['plant_params_file'],
-                                   'setpoint_ahead': arg['mode'] == 'lockstep'}])
+                                   'model_params_file': arg['model_params_file'] or arg['plant_params_file']}])
     # both controllers run as managed nodes, inactive until the supervisor activates one
     pid = Node(package=PACKAGE, executable='pid_controller', name='pid_controller', output='screen',
                parameters=[{'use_sim_time': True, 'initial_state': 'inactive', 'timing': 'lockstep',

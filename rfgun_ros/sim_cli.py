@@ -161,10 +161,9 @@ def run_sim(args) -> int:
                        "mode": "AUTO" if args.controller == "mpc" else "BACKUP",
                        "manage_controllers": args.controller != "none", "operating_modes": operating,
                        "model_params_file": str(Path(model_file).resolve()) if model_file else "",
-                       # lockstep: the next tick's set point (and heater) goes out ahead, off the
-                       # critical path (with the operating modes once the planner has decided the
-                       # next tick's commander from this tick's sensors)
-                       "setpoint_ahead": args.mode == "lockstep",
+                       # lockstep without the operating modes: the next tick's set point goes out
+                       # ahead (off the critical path); the operating modes answer after the sensors
+                       "setpoint_ahead": args.mode == "lockstep" and not operating,
                        **({"tick_grid_s": load_scenario(scenario_path).control_period_s}
                           if args.timing == "sampled" else {})},
     }

@@ -193,9 +193,12 @@ class Supervisor(ParamNode):
         self.sp_sent = False              # the set point of t_ns is published
         self.tick_sp = self.ramp.value    # the set point of t_ns (degC)
         self.ahead: tuple | None = None   # (t_ns, degC, commander) of the set point sent ahead
-        # (with the operating modes: once the planner has decided the next tick's commander from
-        # this tick's sensors)
-        self.ahead_on = self.p("setpoint_ahead")
+        # operating modes answer each tick after its sensors and LLRF report (the planner decides
+        # the tick's commander from them, and this node sends the tick's heater command): nothing
+        # can be sent ahead
+        self.ahead_on = self.p("setpoint_ahead") and not self.ops
+        if self.p("setpoint_ahead") and self.ops:
+            self.get_logger().info("setpoint_ahead ignored: operating_modes answers each tick after its sensors")
         self.end_ns = (topics.seconds_to_ns(self.scenario.n_ticks * self.scenario.control_period_s)
                        if self.scenario is not None else 0)   # no scenario: end unknown, nothing ahead
         self.active: str | None = None    # the commander whose switch completed (None: not yet)
@@ -343,10 +346,7 @@ class Supervisor(ParamNode):
             return      # a /clock between the ticks (a sub-ticking real-time plant): not a tick
         if t_ns <= self.t_ns:
             if t_ns == self.t_ns and self.sp_sent:     # a re-sent tick: the same answer again
-                self._send_setpoint(resend=True)
-            return
-        if self.ops and self.plan_wait is not None:
-            self.deferred_clock = msg    # the planner step of the tick before is not done: after it
+                self._send_setpoint()
             return
         if self.t_ns >= 0:
             self.period_ns = t_ns - self.t_ns
@@ -363,7 +363,7 @@ class Supervisor(ParamNode):
         if self.managed:
             self._check_fallback()
             if self.ops and self.mm.mode in (AUTO, BACKUP):
-                self._ops_tick(answered=False)
+                self._plan_tick()       # answered once the tick's sensors and LLRF report are in
             else:
                 self._sync(then=self._send_setpoint)
         else:
@@ -392,14 +392,14 @@ class Supervisor(ParamNode):
         else:
             self.mm.residual_run = 0
 
-    def _send_setpoint(self, resend: bool = False) -> None:
+    def _send_setpoint(self) -> None:
         # frame_id: the commander of this tick (the only node that answers it); "setpoint" when the
         # controllers are not managed
         who = (self.active or "setpoint") if self.managed else "setpoint"
-        if self.ops and not (self.plan_wait is not None and self.plan_wait[0] == self.t_ns):
-            # the heater answer first (the plant waits for it as for the set point); while the
-            # tick's planner step is pending it follows the step (_try_plan)
-            self._publish_heater(resend)
+        if self.ops:
+            # the heater answer first (the plant waits for it as for the set point)
+            self.publish(self.pub_heater, topics.joint_state(self.t_ns, [topics.HEATER_JOINT],
+                                                             [self._heater_answer()], frame_id=SUPERVISOR))
         self.publish(self.pub_sp, topics.temperature(self.t_ns, self.tick_sp, 0.0, who))
         self.sp_sent = True
         if self.ops:
@@ -407,8 +407,6 @@ class Supervisor(ParamNode):
         self._answer_manual()
         self._status()
         self._send_ahead()
-        if self.ops:
-            self._run_deferred()
 
     # ---- the set point of the next tick, sent ahead (off the lockstep critical path) -----------
     def _send_ahead(self) -> None:
@@ -435,9 +433,6 @@ class Supervisor(ParamNode):
                                  and self.mm.commander == self.active and not self.mm.lost[self.active]
                                  and self.mm.fail_run == 0 and not self.residual_on):
             return
-        if self.ops and self.mm.mode in (AUTO, BACKUP) and (
-                self.stepped_ns != self.t_ns or effective_mode(self.mm.mode, self.decided) in SUPERVISOR_MODES):
-            return     # the planner's step on this tick names the next commander: ahead once it is done
         t_now, self.t_ns = self.t_ns, t_next     # (the scenario's request is audited at its tick)
         try:
             self._script(t_next)
@@ -453,10 +448,7 @@ class Supervisor(ParamNode):
         tick); a lost commander is replaced and the set point re-sent, as at any tick."""
         self.tick_sp = ahead[1]
         self.sp_sent = True
-        fell_back = self.managed and self._check_fallback()
-        if self.ops and self.mm.mode in (AUTO, BACKUP):
-            self._ops_tick(answered=True)              # the planner steps on this tick's sensors
-        if fell_back:
+        if self.managed and self._check_fallback():
             self._sync(then=self._send_setpoint)
             return
         self._answer_manual()
@@ -466,7 +458,7 @@ class Supervisor(ParamNode):
     def _fallback(self, why: str) -> None:
         self.fallbacks += 1
         if self.ops:
-            self.eff_mode = effective_mode(self.mm.mode, self.tick_pmode)
+            self.eff_mode = effective_mode(self.mm.mode, self.planner.mode)
         self.residual_on = False     # the MPC is deactivated: its alarm is no longer current
         self.get_logger().error(f"t = {self.t_ns * 1e-9:.1f} s: automatic fallback to {self.mm.mode}: {why}")
         self._set_own("mode", self.mm.mode)
@@ -725,12 +717,7 @@ class Supervisor(ParamNode):
         self.eff_mode = self.mm.mode      # the mode in effect (operator's, or STANDBY/RECOVERY/STARTUP)
         self.planner = None
         self.plan_cmd: tuple[int, float, float] | None = None   # (t_ns, valve, heater) of the last step
-        # (t_ns, wall deadline, answer after the step): waiting for the inputs of tick t_ns
-        self.plan_wait: tuple[int, float, bool] | None = None
-        self.deferred_clock = None        # a /clock that came while the tick before was being planned
-        self.stepped_ns = -1              # the last tick the planner stepped on (or dropped out)
-        self.decided: str | None = None   # the planner's mode of that step: names the next tick's commander
-        self.tick_pmode: str | None = None   # the planner mode that names this tick's commander
+        self.plan_wait: tuple[int, float] | None = None         # (t_ns, wall deadline): waiting for inputs
         self.plan_data: dict[int, dict] = {}
         self.planner_fresh = True         # reset the planner at its next step (start; after MANUAL/HOLD)
         self.heater_fresh = True
@@ -806,30 +793,12 @@ class Supervisor(ParamNode):
         if self.plan_wait is not None and self.plan_wait[0] == t_ns:
             self._try_plan()
 
-    def _ops_tick(self, answered: bool) -> None:
-        """AUTO/BACKUP with the operating modes, /clock t_k: the valve's commander of t_k is the
-        planner's decision of t_k-1 (rfgun_ros.supervision.operating.GraphPlanner; at the planner's
-        first step, its decision of t_k). A controller's tick gets its set point at once
-        (``answered``: it went out ahead), so the controller answers while the planner steps on the
-        tick's sensors; the heater command of the tick follows the step. A tick of the supervisor's
-        own modes (and a first step) is answered after the step: heater, set point, valve."""
-        fresh = self.planner_fresh or self.decided is None
-        if not fresh:
-            self.tick_pmode = self.decided
-        self.eff_mode = effective_mode(self.mm.mode, None if fresh else self.tick_pmode)
-        now = not fresh and self.eff_mode not in SUPERVISOR_MODES
+    def _plan_tick(self) -> None:
+        """AUTO/BACKUP: answer /clock t_k once the planner has decided the tick."""
         for k in [k for k in self.plan_data if k < self.t_ns]:
             del self.plan_data[k]
-        self.plan_wait = (self.t_ns, time.monotonic() + self.p("planner_wait_s"), not now and not answered)
-        if now and not answered:
-            self._sync(then=self._send_setpoint)    # (the heater waits for the step: plan_wait)
+        self.plan_wait = (self.t_ns, time.monotonic() + self.p("planner_wait_s"))
         self._try_plan()
-
-    def _run_deferred(self) -> None:
-        """A /clock that came while the tick before was being planned: handle it now."""
-        if self.deferred_clock is not None and self.plan_wait is None and self.switch is None:
-            msg, self.deferred_clock = self.deferred_clock, None
-            self._on_clock(msg)
 
     def _try_plan(self, force: bool = False) -> None:
         from rfgun_ros.loop import Measurement
@@ -857,8 +826,6 @@ class Supervisor(ParamNode):
                 missing = set()
             else:
                 return                   # still waiting (the plant waits for the LLRF as well)
-        answer_after = self.plan_wait[2]
-        fresh = self.planner_fresh or self.decided is None
         self.plan_wait = None
         if missing:
             # a dropout: the last decision holds, the supervisor's commands are held (counted)
@@ -875,7 +842,7 @@ class Supervisor(ParamNode):
                 self.llrf_lost_ticks += 1
                 d = {**d, "p_for": 0.0, "p_cav": 0.0, "rf_code": nan, "field": nan}
             m = Measurement(t_s=t_ns * 1e-9, t_g=d["t_g"], t_1=d["t_1"], t_2=nan, t_3=d["t_3"], t_4=d["t_4"],
-                            t_cw=d["t_cw"], setpoint=self.tick_sp, valve_applied=d.get("valve_applied", nan),
+                            t_cw=d["t_cw"], setpoint=self.ramp.value, valve_applied=d.get("valve_applied", nan),
                             heater=d.get("heater", nan), pump=d.get("pump", nan), p_for_W=d["p_for"],
                             t_g_true=nan, p_cav_W=d["p_cav"],
                             rf_state_code=int(d["rf_code"]) if math.isfinite(d["rf_code"]) else -1,
@@ -893,18 +860,8 @@ class Supervisor(ParamNode):
             for t_s, old, new in pl.transitions[self._seen_transitions:]:
                 self._planner_transition(t_ns, t_s, old, new, m, rf)
             self._seen_transitions = len(pl.transitions)
-            self.decided = pl.mode                # the commander of the next tick
-        self.stepped_ns = t_ns
-        if fresh:
-            self.tick_pmode = self.decided        # a first step names the commander of its own tick
-        self.eff_mode = effective_mode(self.mm.mode, self.tick_pmode)
-        if answer_after:
-            self._sync(then=self._send_setpoint)
-        else:
-            self._publish_heater()                # (the set point went out at /clock or ahead)
-            if self.sp_sent:
-                self._send_ahead()                # the next tick's commander is known now
-        self._run_deferred()
+        self.eff_mode = effective_mode(self.mm.mode, self.planner.mode)
+        self._sync(then=self._send_setpoint)
 
     def _planner_transition(self, t_ns: int, t_s: float, old, new, m, rf) -> None:
         """One transition of the planner's mode: /rosout, /diagnostics (``rfgun/supervisor/transition``)."""
@@ -932,13 +889,6 @@ class Supervisor(ParamNode):
         if self.scenario is not None:
             return float(self.scenario.inputs_at(max(self.t_ns, 0) * 1e-9).heater_fraction)
         return float(load_nominal().heater_fraction)
-
-    def _publish_heater(self, resend: bool = False) -> None:
-        """The heater command of tick t_k, once (``resend``: again, for a re-sent tick)."""
-        if self.heater_sent is not None and self.heater_sent[0] == self.t_ns and not resend:
-            return
-        self.publish(self.pub_heater, topics.joint_state(self.t_ns, [topics.HEATER_JOINT], [self._heater_answer()],
-                                                         frame_id=SUPERVISOR))
 
     def _heater_answer(self) -> float:
         """The heater command of tick t_k (computed once per tick; a re-sent tick repeats it)."""

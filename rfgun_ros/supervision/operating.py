@@ -14,9 +14,6 @@ re-implemented here):
   :func:`shift_heater_disturbance`), not by the planner's command. With ``run_mpc`` (in-process)
   the planner's own MPC computes the valve in operation: the in-process twin of the graph
   (:func:`run_graph_twin`); without (the supervisor node) it returns the applied valve there.
-  The valve's commander of each tick is the planner's decision of the tick before
-  (:class:`GraphPlanner`), so that in operation the controller answers without waiting for the
-  supervisor's step (the heater, the supervisor's in every tick, comes from the tick's own step).
 * :func:`graph_decide_mode` -- the graph's rule for leaving operation: in the graph, operation is
   the operator's controller (any MPC variant, or the PID), which holds the gun wherever its set
   point and its own accuracy put it inside the amplitude loop's capture range (an operator's set
@@ -47,9 +44,6 @@ from rfgun_ros.supervision.modes import HOLD, MANUAL
 PLANNER_MODE_NAMES = {STANDBY: "STANDBY", RECOVERY: "RECOVERY", STARTUP: "STARTUP"}
 SUPERVISOR_MODES = tuple(PLANNER_MODE_NAMES.values())
 _RF_STATES = {0: "off", 1: "on", 2: "tripped", 3: "restarting"}
-#: who commands a tick (:attr:`GraphPlanner.commander`): the operator's controller (MPC in AUTO,
-#: PID in BACKUP) or the planner through the supervisor node
-CONTROLLER, PLANNER = "controller", "planner"
 #: K beyond the capture half-width before the planner takes over from operation with the RF on:
 #: five standard deviations of the shipped sensor noise (1 mK), so that a gun held at the edge of
 #: the capture range is not taken over on noise (beyond the edge the field is not held and the
@@ -100,124 +94,52 @@ class GraphPlanner(RecoveryPlanner):
 
     ``run_mpc``: step the planner's own MPC in operation (the in-process twin); False in the
     supervisor node, where the MPC node commands the valve in operation.
-
-    The valve's commander of a tick is decided from the tick before (the graph's lockstep order:
-    the supervisor's planner step on the sensors of t_k runs while the active controller answers
-    t_k, and its decision names the commander of t_k+1, whose set point can then go out ahead;
-    msg_conventions.md). The heater is the supervisor's in every tick, from the step on the tick's
-    own sensors (published when the step is done, in parallel with the controller's answer). So
-    :meth:`update` on the measurement of t_k
-
-    * decides the planner's mode of t_k (``mode``; transitions are logged at t_k) and who
-      commands the valve of t_k+1 (``next_commander``: :data:`CONTROLLER` in operation, else
-      :data:`PLANNER`);
-    * returns the commands of t_k: the heater of this step, and the valve by ``commander``, the
-      decision of t_k-1 (at the first step after :meth:`reset`: the decision of t_k itself): the
-      planner's own, or the operator's controller's (this planner's MPC with ``run_mpc``, else the
-      applied valve, which the node ignores);
-    * in the tick in which the planner hands over (mode operation, but it still commands), it
-      holds the valve and starts returning the heater to its operating value; the MPC starts from
-      the reconstructed state at the next tick, its first active one (as the MPC node at its
-      activation). In the tick in which it takes over (mode standby/recovery, the controller
-      still commands), the MPC answers once more, the heater is already the planner's.
     """
 
     def __init__(self, params, *, run_mpc: bool = True, **kw):
         self.run_mpc = run_mpc
+        self._readback_heater = math.nan
         super().__init__(params, **kw)
-
-    def reset(self, valve: float, heater: float | None = None) -> None:
-        super().reset(valve, heater)
-        self.commander: str | None = None        # who commands the valve of the last update's tick
-        self.next_commander: str | None = None   # ... and of the next tick (None: decided at its step)
-        self._mpc_active = False                 # mirrors the MPC node: active since its activation
-        self._mpc_start_pending = False          # start from the reconstructed state at its first tick
-        self._readback_heater = math.nan         # the heater readback the MPC node saw last (fraction)
-        self._controller_cmd = float(valve)      # the controller's valve of the last controller tick
-
-    def update(self, m, rf: RfStatus | None = None) -> tuple[float, float]:
-        self.commander = self.next_commander     # (None at the first step: this tick's own mode)
-        valve, heater = super().update(m, rf)
-        if self.commander is None:
-            self.commander = CONTROLLER if self.mode == OPERATION else PLANNER
-            if self.commander == CONTROLLER:
-                valve = self._controller_cmd
-        elif self.commander == CONTROLLER:
-            if self.mode != OPERATION:           # taken over at t_k: the controller answers t_k still
-                self._controller_valve(m)
-            # its command as the MPC node sends it (not cut to the slew limit here: the plant's
-            # limit cuts it, exactly as in the graph; e.g. the MPC's answer to the RF's loss)
-            valve = self._controller_cmd
-        if self.commander == PLANNER:
-            self._mpc_active = False             # (the MPC node is inactive while the planner commands)
-        self._valve, self._heater = valve, heater
-        self.info.valve, self.info.heater = valve, heater
-        self.next_commander = CONTROLLER if self.mode == OPERATION else PLANNER
-        return valve, heater
 
     def _decide_mode(self, prev, rf, t_g, settled) -> str:
         return graph_decide_mode(prev, rf, t_g, self.t_res, self.params, settled=settled)
 
     def _enter(self, mode, prev, m, est) -> None:
+        self._readback_heater = math.nan
         if mode == OPERATION and prev is None:
             self.mpc.reset(m.valve_applied)     # the MPC node's own first start (start-up averaging)
-            return
-        if mode == OPERATION:
-            self._mpc_start_pending = True      # the hand-over: the MPC starts at its first active tick
             return
         super()._enter(mode, prev, m, est)
 
     def _operation(self, m) -> tuple[float, float]:
-        # the heater back to the operating value, slowly (the MPC hears it through the readback)
         h = self._heater
         step = self.cfg.heater_return_per_s * self.period_s
         h_new = h + max(-step, min(step, self.heater_op - h))
-        if self.commander == PLANNER:           # the hand-over tick: the planner still commands it
-            return (m.valve_applied if math.isfinite(m.valve_applied) else self._valve), h_new
-        return self._controller_valve(m), h_new
-
-    def _controller_valve(self, m) -> float:
-        """The operator's controller's valve of this tick, as the MPC node computes it: at its first
-        active tick after the planner's modes from the reconstructed state (``start_from_state``);
-        a change of the heater readback shifts its heater disturbance (MPC node ``_handover``)."""
-        if not self._mpc_active:
-            self._mpc_active = True
-            self._readback_heater = math.nan    # (the node forgets the readback at its activation)
-        if self._mpc_start_pending:
-            self._mpc_start_pending = False
-            self.mpc.start_from_state(m.valve_applied, self._mpc_state(self.last_estimate, m))
-        elif math.isfinite(self._readback_heater) and math.isfinite(m.heater):
+        if math.isfinite(self._readback_heater) and math.isfinite(m.heater):
             shift_heater_disturbance(self.mpc, (m.heater - self._readback_heater) * self.params.heater_max_power_W)
         if math.isfinite(m.heater):
             self._readback_heater = m.heater
         if not self.run_mpc:
-            cmd = m.valve_applied if math.isfinite(m.valve_applied) else self._valve
-        else:
-            cmd = self.mpc.update(m)
-        self._controller_cmd = cmd
-        return cmd
+            return (m.valve_applied if math.isfinite(m.valve_applied) else self._valve), h_new
+        return self.mpc.update(m), h_new
 
 
 class GraphTwin:
     """The supervised graph's controllers in one process, for :func:`rfgun_ros.loop.run_closed_loop`:
     a :class:`GraphPlanner` (operator mode AUTO) that hears the LLRF's RF state of each tick.
-    ``modes``: the planner's mode decided per tick; ``commanders``: who commanded each tick
-    (:data:`CONTROLLER` or :data:`PLANNER`; from the decision of the tick before)."""
+    ``modes``: the planner's mode per tick."""
 
     def __init__(self, planner: GraphPlanner):
         self.planner = planner
         self.modes: list[str] = []
-        self.commanders: list[str] = []
 
     def reset(self, valve: float) -> None:
         self.planner.reset(valve)
         self.modes = []
-        self.commanders = []
 
     def update(self, m) -> tuple[float, float]:
         out = self.planner.update(m, rf_status(m.rf_state_code, m.field_fraction))
         self.modes.append(self.planner.mode)
-        self.commanders.append(self.planner.commander)
         return out
 
 
@@ -240,5 +162,5 @@ def run_graph_twin(scenario, params=None):
     return log, twin
 
 
-__all__ = ["CAPTURE_MARGIN_K", "CONTROLLER", "GraphPlanner", "PLANNER", "GraphTwin", "PLANNER_MODE_NAMES", "SUPERVISOR_MODES",
+__all__ = ["CAPTURE_MARGIN_K", "GraphPlanner", "GraphTwin", "PLANNER_MODE_NAMES", "SUPERVISOR_MODES",
            "effective_mode", "graph_decide_mode", "make_planner", "rf_status", "run_graph_twin", "shift_heater_disturbance"]

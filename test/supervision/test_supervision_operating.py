@@ -15,8 +15,8 @@ from rfgun_ros.planning.rig import RfStatus
 from rfgun_ros.scenario import scenario_from_mapping
 from rfgun_ros.supervision.lockstep import HEATER, TickAnswers
 from rfgun_ros.supervision.modes import AUTO, BACKUP, HOLD, MANUAL
-from rfgun_ros.supervision.operating import (CAPTURE_MARGIN_K, CONTROLLER, PLANNER, GraphPlanner, effective_mode,
-                                             graph_decide_mode, rf_status, run_graph_twin, shift_heater_disturbance)
+from rfgun_ros.supervision.operating import (CAPTURE_MARGIN_K, GraphPlanner, effective_mode, graph_decide_mode,
+                                             rf_status, shift_heater_disturbance)
 
 PARAMS = load_nominal()
 
@@ -134,37 +134,3 @@ def test_heater_answer_is_checked_like_the_valve():
     a.begin(7)
     assert a.missing() == ["setpoint", HEATER]
     assert a.offer(HEATER, 7, -0.3) == "clamped" and a.value[HEATER] == 0.0
-
-
-def test_graph_commander_of_a_tick_is_the_decision_of_the_tick_before(monkeypatch):
-    """The graph's lockstep order (GraphPlanner): the planner's step on t_k names the valve's
-    commander of t_k+1; the heater is the step's own. An RF trip of 10 s: the valve of the tick the
-    planner sees the RF off in is still the MPC's, its heater already the planner's; the planner
-    commands the valve from the next tick; it holds the valve in the tick of its hand-over
-    decision, and the MPC starts from the reconstructed state at the next tick, its first active
-    one (as the MPC node does when activated)."""
-    sc = scenario_from_mapping({"name": "trip", "duration_s": 1200, "control_period_s": 1.0, "seed": 23,
-                                "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
-                                "rf_off": [[60.0, 70.0]]}, where="t")
-    starts = []
-    from rfgun_ros.control.mpc import MpcController
-    orig = MpcController.start_from_state
-
-    def spy(self, valve, x):
-        starts.append(valve)
-        return orig(self, valve, x)
-    monkeypatch.setattr(MpcController, "start_from_state", spy)
-    log, twin = run_graph_twin(sc)
-    modes, who = twin.modes, twin.commanders
-    kind = {OPERATION: CONTROLLER, STANDBY: PLANNER, RECOVERY: PLANNER, STARTUP: PLANNER}
-    assert who[0] == kind[modes[0]] == CONTROLLER
-    assert all(who[k] == kind[modes[k - 1]] for k in range(1, len(modes)))
-    k_off = modes.index(STANDBY)
-    assert k_off == 60 and who[60] == CONTROLLER and who[61] == PLANNER
-    assert log.heater[59] == PARAMS.heater_fraction and log.heater[60] != log.heater[59]   # standby's heater
-    assert log.valve[60] != log.measurements[60].valve_applied             # the MPC's answer to the RF loss
-    j = max(k for k in range(1, len(modes)) if modes[k] == OPERATION and modes[k - 1] == RECOVERY)
-    assert who[j] == PLANNER and who[j + 1] == CONTROLLER
-    assert log.valve[j] == log.measurements[j].valve_applied               # held in the hand-over tick
-    assert starts == [log.measurements[j + 1].valve_applied]               # one start, at the MPC's first tick
-    assert log.valve[j + 1] != log.measurements[j + 1].valve_applied       # the MPC moves from there
