@@ -93,13 +93,24 @@ class GraphPlanner(RecoveryPlanner):
     """:class:`RecoveryPlanner` as in the supervised node graph (module docstring).
 
     ``run_mpc``: step the planner's own MPC in operation (the in-process twin); False in the
-    supervisor node, where the MPC node commands the valve in operation.
+    supervisor node, where the MPC node commands the valve in operation. In operation the valve
+    is the MPC's command as the MPC node sends it: not cut to the slew limit by the planner (the
+    plant's limit cuts it, exactly as in the graph, when a move at the MPC's move limit exceeds it
+    by the solver's tolerance).
     """
 
     def __init__(self, params, *, run_mpc: bool = True, **kw):
         self.run_mpc = run_mpc
         self._readback_heater = math.nan
+        self._mpc_cmd = math.nan
         super().__init__(params, **kw)
+
+    def update(self, m, rf: RfStatus | None = None) -> tuple[float, float]:
+        valve, heater = super().update(m, rf)
+        if self.mode == OPERATION and self.run_mpc:
+            valve = self._mpc_cmd
+            self._valve = self.info.valve = valve
+        return valve, heater
 
     def _decide_mode(self, prev, rf, t_g, settled) -> str:
         return graph_decide_mode(prev, rf, t_g, self.t_res, self.params, settled=settled)
@@ -121,7 +132,8 @@ class GraphPlanner(RecoveryPlanner):
             self._readback_heater = m.heater
         if not self.run_mpc:
             return (m.valve_applied if math.isfinite(m.valve_applied) else self._valve), h_new
-        return self.mpc.update(m), h_new
+        self._mpc_cmd = self.mpc.update(m)
+        return self._mpc_cmd, h_new
 
 
 class GraphTwin:

@@ -134,3 +134,20 @@ def test_heater_answer_is_checked_like_the_valve():
     a.begin(7)
     assert a.missing() == ["setpoint", HEATER]
     assert a.offer(HEATER, 7, -0.3) == "clamped" and a.value[HEATER] == 0.0
+
+
+def test_graph_planner_returns_the_mpc_command_uncut_in_operation(monkeypatch):
+    """In operation the twin's valve is the MPC's command as the MPC node sends it; the plant's
+    slew limit cuts it, as in the graph (the planner's own cut, 1e-12 short of the limit, would
+    make the twin differ from the graph in the last bits)."""
+    sc = scenario_from_mapping({"name": "t", "duration_s": 60, "sensor_noise_std_K": 0.001, "seed": 2}, where="t")
+    runner = PlantRunner(sc)
+    pl = GraphPlanner(PARAMS)
+    pl.reset(runner.valve_applied)
+    m = _measure(runner)
+    wanted = m.valve_applied + 0.06                        # beyond the drive's 0.05 per tick
+    monkeypatch.setattr(pl.mpc, "update", lambda _m: wanted)
+    v, _h = pl.update(m, rf_status(1, 1.0))
+    assert pl.mode == OPERATION and v == wanted
+    runner.advance(v, runner.p_for_W)
+    assert runner.valve_applied == m.valve_applied + 0.05 and runner.rate_limited == 1
