@@ -26,7 +26,7 @@ import yaml
 
 from rfgun_ros import topics
 from rfgun_ros.bag import read_messages
-from rfgun_ros.launcher import Launcher, write_params
+from rfgun_ros.launcher import Launcher, graph_links, write_params
 from rfgun_ros.planning.rig import recovery_time_s
 from rfgun_ros.scenario import load_scenario
 from rfgun_ros.supervision.operating import run_graph_twin
@@ -144,6 +144,10 @@ def _start(tmp_path, ros_env, params: dict) -> Launcher:
     pf = tmp_path / "params.yaml"
     write_params(pf, params)
     la = Launcher(tmp_path, ros_env, pf)
+    # rfgun sim's start handshake: each node's first message on a topic waits for the graph's
+    # readers (else e.g. the LLRF's rf_state of tick 0 can miss the supervisor, which discovered
+    # it late, and the supervisor waits llrf_lost_timeout_s for it: a start planned as an RF loss)
+    la.expect_readers(graph_links()[0])
     for name in NODES:
         la.start(name, f"rfgun_ros.nodes.{name}")
     return la
@@ -161,8 +165,10 @@ def _finish(la: Launcher, watch: Watch) -> None:
 
 def _series(bag: Path) -> dict:
     """Per tick (first message per stamp; re-sends are repeats): true T_g, applied valve and heater
-    (readback of tick k = applied over [k-1, k)), the supervisor's valve and heater commands, modes."""
-    out = {"t_g": {}, "valve": {}, "heater": {}, "sup_valve": {}, "heater_cmd": {}, "modes": [], "transitions": []}
+    (readback of tick k = applied over [k-1, k)), every valve command with its commander, the
+    supervisor's valve and heater commands, modes."""
+    out = {"t_g": {}, "valve": {}, "heater": {}, "valve_cmd": {}, "sup_valve": {}, "heater_cmd": {}, "modes": [],
+           "transitions": []}
     names = [topics.TRUTH_T_G, topics.ACTUATORS, topics.VALVE_COMMAND, topics.HEATER_COMMAND,
              topics.SUPERVISOR_MODE, topics.DIAGNOSTICS]
     for topic, _ty, _lt, msg in read_messages(str(bag), topics=names):
@@ -175,8 +181,10 @@ def _series(bag: Path) -> dict:
         elif topic == topics.ACTUATORS:
             out["valve"].setdefault(k, topics.joint_value(msg, topics.VALVE_JOINT))
             out["heater"].setdefault(k, topics.joint_value(msg, topics.HEATER_JOINT))
-        elif topic == topics.VALVE_COMMAND and msg.header.frame_id == "supervisor":
-            out["sup_valve"].setdefault(k, topics.joint_value(msg, topics.VALVE_JOINT))
+        elif topic == topics.VALVE_COMMAND:
+            out["valve_cmd"].setdefault(k, (msg.header.frame_id, topics.joint_value(msg, topics.VALVE_JOINT)))
+            if msg.header.frame_id == "supervisor":
+                out["sup_valve"].setdefault(k, topics.joint_value(msg, topics.VALVE_JOINT))
         elif topic == topics.HEATER_COMMAND:
             out["heater_cmd"].setdefault(k, topics.joint_value(msg, topics.HEATER_JOINT))
         elif topic == topics.DIAGNOSTICS:
@@ -239,9 +247,14 @@ def test_rf_trip_in_the_graph_recovered_as_in_process(tmp_path, ros_env, watch):
     assert max(ser["heater_cmd"].values()) == 1.0        # full heating in the recovery
     # the heater applied is the supervisor's command of the tick before (slew within the plant's limit)
     assert all(ser["heater"][i + 1] == ser["heater_cmd"][i] for i in range(n - 1))
-    assert plant["faults"]["rate_limited_heater_command"] == 0 and plant["faults"]["rate_limited_valve_command"] == 0
-    # the hand-over: the MPC started once from the reconstructed state; its commands after it,
-    # as every other, within the drive's slew limit (none cut by the plant: asserted above)
+    assert plant["faults"]["rate_limited_heater_command"] == 0
+    # the valve: every command of the supervisor applied as sent; the plant may cut only MPC moves
+    # at its move limit (= the drive's slew limit) by the solver's tolerance
+    cut = [k for k, (_who, v) in ser["valve_cmd"].items() if k + 1 in ser["valve"] and v != ser["valve"][k + 1]]
+    assert all(ser["valve_cmd"][k][0] == "mpc_controller" for k in cut), [(k, ser["valve_cmd"][k]) for k in cut]
+    assert all(abs(ser["valve_cmd"][k][1] - ser["valve"][k + 1]) <= 1e-6 for k in cut)
+    assert plant["faults"]["rate_limited_valve_command"] == len(cut)
+    # the hand-over: the MPC started once from the reconstructed state
     assert mpc["handovers_from_planner"] == 1
 
 
@@ -332,7 +345,9 @@ def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
 def test_manual_heater_rate_limited_and_foreign_heater_commands_ignored(tmp_path, ros_env, watch):
     """#12's manual heater now that the plant has a heater input: refused outside MANUAL (audited),
     in MANUAL the applied heater moves from its value at entry to ``manual_heater`` by exactly
-    ``manual_heater_step`` per tick; heater commands of another node are counted and never applied."""
+    ``manual_heater_step`` per tick, from the heater command of the tick the supervisor accepted
+    the request at (its audit: a request while it waits for a tick's inputs counts for that tick)
+    or the next one; heater commands of another node are counted and never applied."""
     from sensor_msgs.msg import JointState
     n = 160
     scn = _scenario(tmp_path, n, "heater")
@@ -346,7 +361,6 @@ def test_manual_heater_rate_limited_and_foreign_heater_commands_ignored(tmp_path
         assert not refused.successful and "not MANUAL" in refused.reason
         ok = watch.set("supervisor", mode="MANUAL", manual_heater=0.3)
         assert ok.successful, ok.reason
-        t_req = watch.t_ns // S
         for _ in range(5):      # a foreign heater command: counted, never applied
             intruder.publish(topics.joint_state(watch.t_ns, [topics.HEATER_JOINT], [1.0], frame_id="recovery_probe"))
             watch.spin(0.05)
@@ -360,12 +374,13 @@ def test_manual_heater_rate_limited_and_foreign_heater_commands_ignored(tmp_path
     h0 = load_scenario(scn).inputs_at(0.0).heater_fraction
     steps = np.diff(h)
     moving = np.nonzero(steps)[0]
-    assert len(moving) > 0 and moving[0] >= t_req - 1
+    sup = json.loads((tmp_path / "supervisor.json").read_text())
+    t_req = next(round(a[0]) for a in sup["audit"] if a[2] == "mode" and a[3] == "MANUAL" and a[4])
+    assert len(moving) > 0 and t_req <= moving[0] <= t_req + 1, (t_req, moving[:3])
     assert np.all(h[:moving[0] + 1] == h0)                           # the scenario's heater before
     ramp = steps[moving[0]:moving[0] + int(round((0.3 - h0) / 0.01))]
     np.testing.assert_allclose(ramp, 0.01, rtol=0, atol=1e-12)       # manual_heater_step per tick
     assert h[-1] == pytest.approx(0.3, abs=1e-12)
     assert plant["faults"]["rate_limited_heater_command"] == 0
-    sup = json.loads((tmp_path / "supervisor.json").read_text())
     audit = [(a[2], a[4]) for a in sup["audit"] if a[2] == "manual_heater"]
     assert audit == [("manual_heater", False), ("manual_heater", True)], audit
