@@ -379,9 +379,10 @@ supervisor:
     # wall s to wait for the tick's sensors and LLRF report before answering it without a planner
     # step (a dropout: the last decision and commands are held)
     planner_wait_s: 1.0
-    # wall s without the LLRF's report of the tick (or at once when the LLRF is gone from the graph)
-    # after which the LLRF counts as lost: the tick is planned with the RF off, as plant_sim applies
-    # it (its lost_timeout_s), and later ticks do not wait for the LLRF until it reports again
+    # wall s without the LLRF's report of the tick (or at once when the LLRF, having reported
+    # before, is gone from the graph; before its first report only this time-out counts) after which
+    # the LLRF counts as lost: the tick is planned with the RF off, as plant_sim applies it (its
+    # lost_timeout_s), and later ticks do not wait for the LLRF until it reports again
     llrf_lost_timeout_s: 30.0
     # who asks: set it in the same set_parameters call as the request, or just before it (it then
     # counts for that one request); else 'ros2-param'
