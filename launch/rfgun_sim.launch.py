@@ -76,7 +76,10 @@ def _graph(context):
                       parameters=[{'scenario': arg['scenario'], 'use_sim_time': False,
                                    'stats_file': stats['supervisor'], 'mode': 'AUTO' if ctrl == 'mpc' else 'BACKUP',
                                    'manage_controllers': True, 'operating_modes': True,
-                                   'model_params_file': arg['model_params_file'] or arg['plant_params_file']}])
+                                   'model_params_file': arg['model_params_file'] or arg['plant_params_file'],
+                                   # the operating modes answer each tick after its sensors: no set
+                                   # point ahead (docs/recovery.md), as in rfgun sim
+                                   'setpoint_ahead': False}])
     # both controllers run as managed nodes, inactive until the supervisor activates one
     pid = Node(package=PACKAGE, executable='pid_controller', name='pid_controller', output='screen',
                parameters=[{'use_sim_time': True, 'initial_state': 'inactive', 'timing': 'lockstep',
