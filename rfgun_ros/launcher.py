@@ -27,7 +27,9 @@ import yaml
 
 from rfgun_ros import topics
 
-STOP_WAIT_S = (5.0, 3.0)  # after SIGINT, after SIGTERM
+#: after SIGINT, after SIGTERM, wall s (a node's exit waits up to 10 s for its readers'
+#: acknowledgements: nodes.common.EXIT_ACK_WAIT_S; normally it is gone in well under a second)
+STOP_WAIT_S = (15.0, 3.0)
 #: the recorder, after SIGINT, writes what is queued before it closes the bag (mcap_recorder's
 #: shutdown_hook): it is given this long, wall s, as long as the bag keeps growing (a slow disk
 #: behind a backlog), before SIGTERM
@@ -214,6 +216,14 @@ def graph_links(controllers: bool = True) -> tuple[dict[str, set[str]], dict[str
     if controllers:
         exp_pubs[topics.VALVE_COMMAND] = set(topics.COMMANDERS)
     return exp_subs, exp_pubs
+
+
+def recorder_links() -> dict[str, set[str]]:
+    """{topic: {the recorder}} for every topic of the graph (and /diagnostics): what a graph
+    started piece by piece (a test's own) names to Launcher.expect_readers, so that the recorder
+    gets each topic's first message whatever else the graph holds."""
+    subs, _pubs = graph_links(controllers=True)
+    return {t: {topics.RECORDER} for t in [*subs, topics.DIAGNOSTICS]}
 
 
 def verify_recording(prog: str, bag: Path, stats_files) -> bool:
