@@ -222,10 +222,11 @@ def test_mpc_offset_free_vs_paper_on_topics(tmp_path, ros_env):
     the mismatched plant heats the gun beyond the capture range and trips the RF within seconds, on
     its own: the graph equals the in-process loop of the paper MPC alone (no supervisor planner) up
     to and including that trip, and the supervisor's operating modes leave AUTO only then (STANDBY
-    at the trip: no take-over inside the capture range, rfgun_ros.supervision.operating)."""
+    at the trip: no take-over inside the capture range, rfgun_ros.supervision.operating). 900 s:
+    the offset-free MPC is settled after 600 s (in process: mean offset of the last 300 s 0.01 mK)."""
     from rfgun_ros.control.config import load_mpc_config
     from rfgun_ros.control.mpc import MpcController
-    doc = {"format": "rfgun_ros/scenario/1", "name": "mpc_it", "duration_s": 1500, "seed": 9,
+    doc = {"format": "rfgun_ros/scenario/1", "name": "mpc_it", "duration_s": 900, "seed": 9,
            "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
            "plant_mismatch": {"tank_volume_m3": 1.1, "k_pipe_gun_W_K": 0.9, "valve_max_flow_m3_s": 1.1},
            "cold_water_degC": [{"type": "constant", "value": 40.0},

@@ -7,10 +7,11 @@ run in one process by :func:`rfgun_ros.supervision.operating.run_graph_twin` (th
 MPC in the lockstep order of the graph). Lockstep is deterministic, so without a planner dropout
 (an input later than ``planner_wait_s``, counted) the graph is the twin bit for bit.
 
-The two recovery tests are marked ``slow`` (about 2 min each on the shared 2-core machine: a
-recovery takes ~720 s of plant time, the hand-over ~1080 s after the RF returns, and nothing
-shorter shows it). Scenarios are shortened (trip at 60 s after the MPC's 30 s start-up; the recovery from any trip
-takes ~720 s of plant time, the hand-over back to the MPC ~1080 s after the RF returns).
+The two recovery tests are marked ``slow``: a recovery from any trip takes ~720 s of plant time
+and the hand-over back to the MPC comes ~1080 s after the RF returns, and nothing shorter shows
+both, so their scenarios end shortly after the hand-over (trip at 60 s, after the MPC's 30 s
+start-up; 1200 and 1150 ticks). Measured: 35-37 s each in the full suite (two xdist workers, load
+~4 on 2 cores); about 2 min each at load 26-37.
 """
 from __future__ import annotations
 
