@@ -272,6 +272,7 @@ class PlantSim(ParamNode):
         self.intruders: set[str] = set()
         self.events: list = []            # [tick, event, detail], first 200 (stats file)
         self.tick_published = 0.0
+        self.llrf_lost_wall = -math.inf   # wall time the LLRF was last declared lost
         self.tick_times_ns: list[int] | None = [] if self.p("tick_times_in_stats") else None
         self.next_graph_check = 0.0
         self.next_diag_ns = 0
@@ -371,10 +372,18 @@ class PlantSim(ParamNode):
             return
         missing = self._missing()
         waited = now - self.tick_published
-        for name in missing:
+        # the supervisor's operating modes (and a feed-forward MPC) answer a tick only once they
+        # have the LLRF's report of it: in a tick in which the LLRF was declared lost, the others'
+        # lost_timeout_s counts from that moment (else all of them were declared lost together with
+        # the LLRF, their answers planned for its loss came a moment too late and the tick held the
+        # commands of the tick before)
+        for name in sorted(missing, key=lambda n: n != POWER):      # (the LLRF first)
             if self.lost[name] or waited <= self.p("answer_timeout_s"):
                 continue
-            if not self._present(name) or waited > self.p("lost_timeout_s"):
+            silent = waited
+            if name != POWER and self.llrf_lost_wall >= self.tick_published:
+                silent = now - self.llrf_lost_wall
+            if not self._present(name) or silent > self.p("lost_timeout_s"):
                 self._set_lost(name, True, f"no answer for {waited:.1f} s wall"
                                + ("" if self._present(name) else ", node gone from the graph"))
         missing = self._missing()
@@ -408,6 +417,8 @@ class PlantSim(ParamNode):
         who = {VALVE: f"controller '{self.controller}'", POWER: "LLRF emulator", SETPOINT: "supervisor",
                HEATER: f"heater commander '{self.heater_commander}'"}[name]
         if lost:
+            if name == POWER:
+                self.llrf_lost_wall = time.monotonic()
             self.counts["lost_events"] += 1
             what = {VALVE: "holding the last valve command, then the safe valve",
                     POWER: "RF off (no forward power applied) until it answers again",
