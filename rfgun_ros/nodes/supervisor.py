@@ -730,6 +730,8 @@ class Supervisor(ParamNode):
         self.llrf_lost = False            # the LLRF's report did not come: planned as RF off
         self.llrf_reported = False        # an RF state report has come (the "gone" shortcut is valid)
         self.llrf_lost_ticks = 0
+        self.last_rf = (math.nan, math.nan)   # (code, field fraction) of the LLRF's last RF state report
+        self.rf_state_inferred = 0        # ticks planned without their RF state report (forward power in)
         if not self.managed:
             return
         q = topics.topic_qos
@@ -785,6 +787,7 @@ class Supervisor(ParamNode):
             return           # a re-sent tick: the first one counts
         if key == "rf_state":
             self.llrf_reported = True
+            self.last_rf = (values["rf_code"], values["field"])
         if key == "rf_state" and self.llrf_lost:
             self.llrf_lost = False
             self.get_logger().warning(f"t = {t_ns * 1e-9:.1f} s: the LLRF reports again")
@@ -812,6 +815,19 @@ class Supervisor(ParamNode):
             missing = set()              # the LLRF is lost: not waited for; RF off (as in the plant)
         if missing and not force:
             return
+        if missing == {"rf_state"} and not self.llrf_lost and math.isfinite(d.get("p_for", math.nan)):
+            # the LLRF's forward power of the tick is in (the plant applies it) but its RF state
+            # report is not (lost in flight: the LLRF killed between its two messages): planned
+            # with the RF state of its last report while it drives power, else as off
+            code, field = self.last_rf if d["p_for"] > 0 and self.last_rf[0] in (1, 3) else \
+                ((1.0, 1.0) if d["p_for"] > 0 else (0.0, 0.0))
+            d.update({"rf_code": code, "field": field})
+            d["_keys"].add("rf_state")
+            self.rf_state_inferred += 1
+            self.get_logger().warning(f"t = {t_ns * 1e-9:.1f} s: the LLRF's forward power came, its RF state "
+                                      f"report not within planner_wait_s: planned with RF state code {code:g}, "
+                                      f"field {field:g} ({self.rf_state_inferred} so far)")
+            missing = set()
         if missing and missing <= llrf_keys and not self.llrf_lost:
             waited = time.monotonic() - (self.plan_wait[1] - self.p("planner_wait_s"))
             # "gone from the graph" only once it has reported: before its first report the
@@ -946,7 +962,7 @@ class Supervisor(ParamNode):
         self.write_stats(self.p("stats_file"), {
             "mode": self.mm.mode, "active": self.active, "fallbacks": self.fallbacks, "switches": self.switches,
             "operating_mode": self.eff_mode, "transitions": self.transitions, "planner_dropouts": self.plan_dropouts,
-            "llrf_lost_ticks": self.llrf_lost_ticks,
+            "llrf_lost_ticks": self.llrf_lost_ticks, "rf_state_inferred_ticks": self.rf_state_inferred,
             "planner_step_ms_max": self.plan_step_max_s * 1e3,
             "audit": [[r.t_s, r.requested_by, r.parameter, r.value, r.accepted, r.reason] for r in self.audit]})
 

@@ -263,9 +263,12 @@ def test_rf_trip_in_the_graph_recovered_as_in_process(tmp_path, ros_env, watch):
 @pytest.mark.timeout(900)   # 1150 ticks of graph: ~145 s at load 37 on 2 cores
 def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
     """SIGKILL of the LLRF emulator in the supervised graph: the plant sees RF off (no forward power,
-    not a held one), the supervisor plans the RF off (STANDBY); the LLRF restarted (initial state
-    tripped) comes back through its state machine (reset delay, field ramp) and the supervisor
-    recovers the gun: back inside +-10 mK for good. Figures for docs/faults.md printed."""
+    not a held one), the supervisor plans the RF off (STANDBY) from the tick of the loss on (only the
+    LLRF is declared lost: the supervisor's answers, which wait for the LLRF's report, are not); the
+    LLRF restarted (initial state tripped) comes back through its state machine (reset delay, field
+    ramp) and the supervisor recovers the gun: back inside +-10 mK for good. Up to the restart of the
+    ramp the graph is the in-process twin of the same RF-off interval bit for bit (when no planner
+    input was late). Figures for docs/faults.md printed."""
     n = 1150
     scn = _scenario(tmp_path, n, "llrf_kill")
     params = _params(tmp_path, scn, plant_extra={"answer_timeout_s": 0.5, "lost_timeout_s": 4.0,
@@ -300,6 +303,7 @@ def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
     lost = [k for k, e in ev if e == "forward_power_lost"]
     back = [k for k, e in ev if e == "forward_power_back"]
     assert len(lost) == 1 and len(back) == 1 and lost[0] < back[0], ev
+    assert [e for _k, e in ev if e.endswith("_lost")] == ["forward_power_lost"], ev     # nobody else
     k_lost, k_back = lost[0], back[0]
     assert abs(k_lost - killed_at) <= 3
     assert plant["faults"]["llrf_lost_rf_off_ticks"] == k_back - k_lost
@@ -335,6 +339,15 @@ def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
     assert np.all(dev[int(k_back + rec):] <= BAND_K)
     assert {"STANDBY", "RECOVERY"} <= set(ser["modes"]), ser["modes"]
     assert sup["llrf_lost_ticks"] >= k_back - k_lost - 1
+    # the independent answer: the in-process twin with the RF off from the tick of the loss until
+    # the restarted interlock's reset (its delay before the ramp), the same up to the ramp's start
+    doc = yaml.safe_load(scn.read_text(encoding="utf-8"))
+    doc["rf_off"] = [[float(k_lost), t_first]]
+    twin_scn = tmp_path / "llrf_kill_twin.yaml"
+    twin_scn.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    twin_log, _twin = run_graph_twin(load_scenario(twin_scn))
+    if sup["planner_dropouts"] == 0:
+        np.testing.assert_array_equal(t_g[:int(t_ramp) + 1], twin_log.t_g_true[:int(t_ramp) + 1])
     print(f"FAULTS-ROW llrf_killed: lost_at_tick {k_lost}, back_at_tick {k_back} (restarted at ~{restarted_at}), "
           f"rf_off_ticks {plant['faults']['llrf_lost_rf_off_ticks']}, first_pulse_t {t_first:.0f}, "
           f"ramp_t {t_ramp:.0f}, "
