@@ -161,7 +161,7 @@ class LawTuning:
 def inversion_law(plant: GunPlant, x, t_cw: float, pump: float, t_heater_in: float, p_diss_W: float,
                   target_degC: float, valve_pref: float, tune: LawTuning,
                   heater_idle: float | None = None, t1_floor: float | None = None,
-                  integral: float = 0.0) -> tuple[float, float, float]:
+                  integral: float = 0.0, valve_slew_per_s: float | None = None) -> tuple[float, float, float]:
     """(valve, heater, T_1*) from the model solved backwards (module doc); fractions 0..1.
 
     ``x``: the 5 states; ``t_heater_in``: the heater inlet T_1(t - T_d21 - T_d32) (degC);
@@ -171,7 +171,10 @@ def inversion_law(plant: GunPlant, x, t_cw: float, pump: float, t_heater_in: flo
     lower bound of T_1* (landing: the return temperature of the capture equilibrium, eq. (6) at
     T_g = T_res with the full RF heat: the gun then enters the capture range from the stable hot
     branch and settles with its own time constant instead of overshooting onto the cold branch);
-    ``integral``: valve correction (1) of the caller's integral action on T_1 - T_1* (model error).
+    ``integral``: valve correction (1) of the caller's integral action on T_1 - T_1* (model error);
+    ``valve_slew_per_s``: if given, the drive's slew limit (1/s): the command leads valve_filt by at
+    most what a reversal at that rate still stops at the valve position that holds T_1 = T_1*
+    (no wind-up of the lead against the slew limit: the valve would overshoot and T_1 with it).
     """
     p = plant.params
     cw = p.water_heat_capacity_J_m3K
@@ -198,6 +201,17 @@ def inversion_law(plant: GunPlant, x, t_cw: float, pump: float, t_heater_in: flo
     vf_star = min(max(vf_star + integral, 0.0), 1.0)
     # eq. (29) backwards: the command that moves valve_filt to vf* with time constant tau_v
     valve = min(max(vf + (vf_star - vf) * p.valve_time_constant_s / tune.tau_v_s, 0.0), 1.0)
+    if valve_slew_per_s is not None and valve_slew_per_s > 0.0 and abs(den) >= 1e-6:
+        # braking: the valve position that holds T_1 at T_1* once there (eq. (4) with dT_1/dt = 0,
+        # mixing eqs. (28), (30), (31)); the command may lead valve_filt only as far as a reversal at
+        # the slew limit still stops valve_filt there (:func:`valve_lead_limit`, eq. (29))
+        q_eq = p.k_pipe_gun_W_K * (t1_star - t_g) + p.k_pipe_env_W_K * (t1_star - p.env_temperature_degC)
+        vf_eq = min(max((q_eq / cw - vk * (t_x_eff - t1_star)) / (t_cw - t1_star) / p.valve_max_flow_m3_s
+                        + integral, 0.0), 1.0)
+        if valve > vf:
+            valve = min(valve, vf + valve_lead_limit(vf_eq - vf, valve_slew_per_s, p.valve_time_constant_s))
+        elif valve < vf:
+            valve = max(valve, vf - valve_lead_limit(vf - vf_eq, valve_slew_per_s, p.valve_time_constant_s))
     # heater (eqs. (22), (24), (27)): tank outlet such that the preferred valve gives this inflow
     vcw_p = valve_pref * p.valve_max_flow_m3_s
     t4_star = t_1 + q_in / (cw * (vk + vcw_p)) if vk + vcw_p > 0 else t_1
@@ -207,6 +221,31 @@ def inversion_law(plant: GunPlant, x, t_cw: float, pump: float, t_heater_in: flo
     if heater_idle is not None and vf_star > 0.0:
         heater = heater_idle   # landing: the valve has authority; the heater idles (no fight)
     return valve, heater, t1_star
+
+
+def valve_lead_limit(room: float, slew_per_s: float, t_v_s: float) -> float:
+    """Largest lead d = command - valve_filt (1) from which a reversal of the command at the slew
+    limit ``slew_per_s`` (1/s) lets valve_filt (first-order lag ``t_v_s``, eq. (29)) move on by at
+    most ``room`` (1, >= 0) before it stops.
+
+    With the command falling at s after the lead d, e = command - valve_filt obeys
+    de/dt = -s - e/T_v; valve_filt rises while e > 0, by d - s T_v ln(1 + d/(s T_v)); this is
+    solved for d by Newton's method (monotone in d).
+    """
+    if room <= 0.0:
+        return 0.0
+    st = slew_per_s * t_v_s
+    d = room + st            # an upper bound: the overshoot is at most d
+    for _ in range(30):
+        g = d - st * math.log1p(d / st) - room
+        dg = d / (st + d)
+        if dg <= 0.0:
+            break
+        step = g / dg
+        d -= step
+        if abs(step) < 1e-9:
+            break
+    return max(d, 0.0)
 
 
 class LandingLaw:
@@ -220,10 +259,11 @@ class LandingLaw:
 
     def __init__(self, plant: GunPlant, t_res: float, valve_op: float, heater_idle: float, tune: LawTuning,
                  *, floor_offset_K: float = 0.0, integral_per_K_s: float = 0.01, gate_K: float = 0.1,
-                 period_s: float = 1.0):
+                 period_s: float = 1.0, valve_slew_per_s: float | None = None):
         self.plant, self.t_res, self.valve_op, self.heater_idle = plant, t_res, valve_op, heater_idle
         self.tune, self.floor_offset_K = tune, floor_offset_K
         self.ki, self.gate_K, self.period_s = integral_per_K_s, gate_K, period_s
+        self.valve_slew_per_s = valve_slew_per_s
         self.integral = 0.0
 
     def t1_equilibrium(self, field: float) -> float:
@@ -247,7 +287,7 @@ class LandingLaw:
         v, h, t1_star = inversion_law(self.plant, x, t_cw, pump, t_heater_in, self.planned_heat_W(x[0], field, p_now_W),
                                       target, self.valve_op * field * field, self.tune, heater_idle=self.heater_idle,
                                       t1_floor=self.t1_equilibrium(field) + self.floor_offset_K,
-                                      integral=self.integral)
+                                      integral=self.integral, valve_slew_per_s=self.valve_slew_per_s)
         err = x[1] - t1_star
         if abs(err) < self.gate_K and 0.0 < v < 1.0:
             self.integral += self.ki * err * self.period_s

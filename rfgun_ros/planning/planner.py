@@ -125,6 +125,13 @@ class PlannerConfig:
     field_lead_s: float = 3.0           # with a known restart ramp the law plans with the field 3 s ahead
                                         # (about the valve lag; 8 s opened the valve too early: fell off cold)
                                         # (valve lag 3 s + pipe ~3 s + a part of the gun's 13 s)
+    predicted_trip_ticks: int = 1       # with the pausing ramp (the RF state machine): a prediction with
+                                        # this many ticks unheld at full field fails (the interlock trips
+                                        # after 10 unheld pulses = one 1 s tick at 10 Hz)
+    valve_braking: bool = False         # True: the landing's valve lead is limited so that a reversal at
+                                        # the slew limit stops the valve where it holds T_1 at T_1*
+                                        # (experimental: measured, it moved the second trips to other
+                                        # seeds, 22 -> 19 of 260 with the pausing ramp; docs/recovery.md)
     ready_K: float = 0.005              # start-up: the RF is permitted when the gun is within 5 mK
     ready_ticks: int = 30               # ... for 30 ticks
 
@@ -169,10 +176,7 @@ class RecoveryPlanner:
         self.predictor = Predictor(self.plant, self.t_res, period_s=period_s)
         self.valve_op = float(self.mpc.op.valve)
         self.heater_op = float(params.heater_fraction)
-        self.law = LandingLaw(self.plant, self.t_res, self.valve_op, self.heater_op, self.cfg.land,
-                              floor_offset_K=self.cfg.land_floor_offset_K,
-                              integral_per_K_s=self.cfg.integral_per_K_s, gate_K=self.cfg.integral_gate_K,
-                              period_s=period_s)
+        self.law = self._make_law(self.cfg.land.tau_g_s, self.cfg.land.tau_1_s, self.cfg.land_floor_offset_K)
         self.reset(self.valve_op, self.heater_op)
 
     def set_resonance(self, t_res_degC: float) -> None:
@@ -203,6 +207,7 @@ class RecoveryPlanner:
         self.last_estimate: Estimate | None = None
         self._rf_end_t = math.inf
         self._prev_rf_state = "on"
+        self._field_now = 1.0
         self._t_now = math.nan
         self.estimator.reset(valve)
         self.info = PlannerInfo()
@@ -224,6 +229,7 @@ class RecoveryPlanner:
         elif self._prev_rf_state == "off":
             self._rf_end_t = m.t_s                   # first tick after it: the restart profile runs
         self._prev_rf_state = rf.state
+        self._field_now = float(rf.field_fraction) if rf.on else 0.0
         t_g = est.x[0]
         dev = t_g - self.t_res
         # hand-over: inside the band long enough and the valve back near the operating point's (the
@@ -325,13 +331,29 @@ class RecoveryPlanner:
         valve, pipe and gun lags), else the present one."""
         if self.restart is None or not math.isfinite(self._rf_end_t):
             return present
+        if self._pausing:    # the field ``field_lead_s`` of held pulses on from ``present``
+            return self.restart.advance(present, True, self.cfg.field_lead_s)
         return self.restart.field_fraction(self._t_now - self._rf_end_t + dt_s + self.cfg.field_lead_s)
+
+    @property
+    def _pausing(self) -> bool:
+        """The restart is the RF state machine's ramp that pauses on unheld pulses
+        (:class:`~rfgun_ros.planning.restart.PausingRamp`): the field is stepped from the LLRF's
+        report along the prediction, and the interlock trips at full field."""
+        return bool(getattr(self.restart, "pauses", False))
+
+    def _held(self, field: float, t_g: float) -> bool:
+        p = self.params
+        return self.restart.held(field, t_g - self.t_res, detuning_coeff_per_K=p.detuning_coeff_per_K,
+                                 forward_power_W=p.forward_power_W, klystron_max_power_W=p.klystron_max_power_W)
 
     def _make_law(self, tau_g_s: float, tau_1_s: float, floor_offset_K: float) -> LandingLaw:
         cfg = self.cfg
         tune = LawTuning(tau_g_s=tau_g_s, tau_1_s=tau_1_s, tau_x_s=cfg.land.tau_x_s, tau_v_s=cfg.land.tau_v_s)
+        slew = self.max_valve_step / self.period_s if cfg.valve_braking else None
         return LandingLaw(self.plant, self.t_res, self.valve_op, self.heater_op, tune, floor_offset_K=floor_offset_K,
-                          integral_per_K_s=cfg.integral_per_K_s, gate_K=cfg.integral_gate_K, period_s=self.period_s)
+                          integral_per_K_s=cfg.integral_per_K_s, gate_K=cfg.integral_gate_K, period_s=self.period_s,
+                          valve_slew_per_s=slew)
 
     def predict_landing(self, est: Estimate, field: float, law: LandingLaw | None = None) -> float:
         """Simulate "land now" (``law``, default the configured landing, RF at ``field``) for
@@ -348,16 +370,32 @@ class RecoveryPlanner:
         band = cfg.band_K * 0.8
         last_out = -1
         near = False
+        profile = self.restart is not None and math.isfinite(self._rf_end_t)
+        pausing = profile and self._pausing
+        if pausing:
+            field = self._field_now      # the LLRF's report; stepped along the prediction below
+        unheld_full = 0
         for k in range(cfg.horizon_s):
             x = pr.x
             f_law = field
-            if self.restart is not None and math.isfinite(self._rf_end_t):   # the restart profile ahead
+            if pausing:
+                f_law = self._field_ahead(0.0, field)
+            elif profile:                                                    # the restart profile ahead
                 field = self.restart.field_fraction(self._t_now - self._rf_end_t + k * self.period_s)
                 f_law = self._field_ahead(k * self.period_s)
             v, h = law(x, est.t_cw, est.pump, hist[-1 - n_del], f_law, dissipated_W(self.plant, x[0], self.t_res, field))
             v_app = _slew(v, v_app, self.max_valve_step)
             h_app = _slew(h, h_app, self.max_heater_step)
+            if pausing:
+                held = self._held(field, x[0])
+                if field >= 1.0:
+                    # the interlock counts unheld pulses at full field: a predicted second trip
+                    unheld_full = 0 if held else unheld_full + 1
+                    if unheld_full >= cfg.predicted_trip_ticks:
+                        return math.inf
             pr.step(v_app, h_app, field)
+            if pausing:
+                field = self.restart.advance(field, held, self.period_s)
             hist.append(pr.x[1])
             dev = pr.x[0] - self.t_res
             if abs(dev) > band:

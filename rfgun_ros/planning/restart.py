@@ -13,6 +13,11 @@ P_max / (1 + tan^2 psi))`` (eqs. (7), (19)).
 * :class:`RampRestart` -- delay, then a linear ramp of the field fraction (the "restarting" state
   of the RF state machine of helper "rf"; at merge its object can replace this one: anything
   with ``field_fraction(t_since_end_s) -> float`` and ``duration_s`` fits).
+* :class:`PausingRamp` -- the ramp of the LLRF's RF state machine (:mod:`rfgun_ros.model.rf_state`,
+  state ``restarting``): the field advances at ``1/ramp_s`` only on pulses the amplitude loop
+  holds and pauses on the others, so after a trip into a cold-detuned cavity the field follows the
+  gun's approach to resonance, not the clock. A planner steps it along its own prediction
+  (:meth:`PausingRamp.advance`) from the field fraction the LLRF reports.
 
 Pure module: no rclpy.
 """
@@ -70,6 +75,50 @@ class RampRestart:
         if self.ramp_s <= 0.0 or t >= self.ramp_s:
             return 1.0
         return t / self.ramp_s
+
+
+@dataclass(frozen=True)
+class PausingRamp:
+    """The field ramp 0 -> 1 in ``ramp_s`` of held pulses (the RF state machine's ``restarting``).
+
+    ``field_fraction(t)`` is the unpaused ramp (the earliest the field can be there); the planner
+    uses :meth:`advance` from the LLRF's reported field fraction along its predicted T_g instead,
+    which models the pauses. Pulse by pulse the LLRF holds the field fraction f while
+    f^2 P_0 (1 + tan^2 psi) <= P_max (eq. (15) at |V_cav| = f |V_cav,0|, tan psi from eq. (18)).
+    """
+
+    ramp_s: float = 30.0
+    #: the ramp pauses on unheld pulses (planners: step it with :meth:`advance`)
+    pauses: bool = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0):
+            raise ConfigError(f"PausingRamp.ramp_s = {self.ramp_s!r}: expected a time >= 0 in s")
+
+    @property
+    def duration_s(self) -> float:
+        return self.ramp_s
+
+    def field_fraction(self, t_since_end_s: float) -> float:
+        if t_since_end_s < 0.0:
+            return 0.0
+        if self.ramp_s <= 0.0 or t_since_end_s >= self.ramp_s:
+            return 1.0
+        return t_since_end_s / self.ramp_s
+
+    @staticmethod
+    def held(field: float, detuning_K: float, *, detuning_coeff_per_K: float, forward_power_W: float,
+             klystron_max_power_W: float) -> bool:
+        """Whether the amplitude loop holds the field fraction ``field`` at T_g - T_res =
+        ``detuning_K`` (K): f^2 P_0 (1 + (alpha dT)^2) <= P_max (eqs. (15), (18); W, 1/K)."""
+        tp = detuning_coeff_per_K * detuning_K
+        return field * field * forward_power_W * (1.0 + tp * tp) <= klystron_max_power_W
+
+    def advance(self, field: float, held: bool, dt_s: float) -> float:
+        """The field fraction after ``dt_s`` s of pulses at ``field`` that were ``held`` (or not)."""
+        if field >= 1.0 or self.ramp_s <= 0.0:
+            return 1.0
+        return min(1.0, field + dt_s / self.ramp_s) if held else field
 
 
 def make_restart(spec: str) -> RfRestart:

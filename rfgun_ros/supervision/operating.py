@@ -155,21 +155,28 @@ class GraphTwin:
         return out
 
 
-def make_planner(scenario, params=None, *, run_mpc: bool = True) -> GraphPlanner:
+def make_planner(scenario, params=None, *, run_mpc: bool = True, pausing_ramp: bool = False,
+                 config=None) -> GraphPlanner:
     """The planner for ``scenario``: on the controller's model (``params``, default the
     scenario's), with the restart profile of its RF interlock (the field ramp from the start of
-    ``restarting``; the interlock's reset delay is part of ``tripped``)."""
-    from rfgun_ros.planning.restart import RampRestart
+    ``restarting``; the interlock's reset delay is part of ``tripped``). ``pausing_ramp``: plan
+    with the interlock's ramp that pauses on unheld pulses (:class:`~rfgun_ros.planning.restart.PausingRamp`,
+    stepped from the LLRF's reported field along each prediction, a prediction failing on a tick
+    unheld at full field) instead of the clock profile (experimental, docs/recovery.md
+    "Robustness"); ``config``: a :class:`~rfgun_ros.planning.planner.PlannerConfig`."""
+    from rfgun_ros.planning.restart import PausingRamp, RampRestart
     p = params or scenario.model_params()
-    return GraphPlanner(p, run_mpc=run_mpc, restart=RampRestart(0.0, scenario.rf_interlock.ramp_s),
-                        period_s=scenario.control_period_s)
+    ramp_s = scenario.rf_interlock.ramp_s
+    restart = PausingRamp(ramp_s) if pausing_ramp else RampRestart(0.0, ramp_s)
+    return GraphPlanner(p, run_mpc=run_mpc, restart=restart, period_s=scenario.control_period_s, config=config)
 
 
-def run_graph_twin(scenario, params=None):
+def run_graph_twin(scenario, params=None, **planner_kw):
     """Run ``scenario`` in process with the graph's planner and MPC (:class:`GraphTwin`); returns
-    (LoopLog, GraphTwin). ``params``: the controller's model (default: the scenario's)."""
+    (LoopLog, GraphTwin). ``params``: the controller's model (default: the scenario's);
+    ``planner_kw``: :func:`make_planner`'s options."""
     from rfgun_ros.loop import run_closed_loop
-    twin = GraphTwin(make_planner(scenario, params))
+    twin = GraphTwin(make_planner(scenario, params, **planner_kw))
     log = run_closed_loop(scenario, twin)
     return log, twin
 

@@ -234,3 +234,62 @@ def test_planner_takes_the_resonance_parameter_not_the_set_point():
     assert (pl.t_res, pl.predictor.t_res, pl.law.t_res) == (T_RES - 0.01,) * 3
     with pytest.raises(ConfigError, match="resonance temperature"):
         pl.set_resonance(float("nan"))
+
+
+def test_pausing_ramp_is_the_rf_state_machines_ramp():
+    """PausingRamp.advance, stepped once per 1 s tick from the reported field, gives the RF state
+    machine's field (10 pulses per tick) when every pulse of a tick is held or none is."""
+    from rfgun_ros.model.rf_state import RESTARTING, RfStateMachine, RfStateParams
+    from rfgun_ros.planning.restart import PausingRamp
+    ramp = PausingRamp(30.0)
+    assert ramp.pauses and ramp.duration_s == 30.0 and ramp.field_fraction(15.0) == 0.5
+    sm = RfStateMachine(RfStateParams(restart_delay_s=0.0, ramp_s=30.0), initial_state=RESTARTING)
+    f = 0.0
+    held_ticks = [True] * 5 + [False] * 3 + [True] * 30
+    for k, held in enumerate(held_ticks):
+        for i in range(10):
+            sm.step(k + 0.1 * i)
+            sm.report_pulse(k + 0.1 * i, 0.1, held)
+        f = ramp.advance(f, held, 1.0)
+        assert sm.step(k + 1.0) == pytest.approx(f), k
+    assert f == 1.0
+    # held: f^2 P_0 (1 + tan^2 psi) <= P_max (eqs. (15), (18)); the edge at f = 1 is 1/|alpha|
+    kw = dict(detuning_coeff_per_K=PARAMS.detuning_coeff_per_K, forward_power_W=PARAMS.forward_power_W,
+              klystron_max_power_W=PARAMS.klystron_max_power_W)
+    edge = capture_half_width_K(PARAMS, 1.0)
+    assert ramp.held(1.0, 0.99 * edge, **kw) and not ramp.held(1.0, 1.01 * edge, **kw)
+    assert ramp.held(0.5, -2.0 * edge, **kw)
+
+
+def test_valve_lead_limit_stops_the_valve_where_asked():
+    """The lead from which a command reversal at the slew limit lets the lagged valve (eq. (29))
+    move on by exactly ``room``: checked by simulating the reversal at a fine step."""
+    from rfgun_ros.planning.model import valve_lead_limit
+    s, t_v = 0.05, PARAMS.valve_time_constant_s
+    assert valve_lead_limit(0.0, s, t_v) == 0.0 and valve_lead_limit(-0.1, s, t_v) == 0.0
+    for room in (0.01, 0.05, 0.2):
+        d = valve_lead_limit(room, s, t_v)
+        cmd, vf, dt = d, 0.0, 1e-3
+        while cmd > vf:
+            vf += (cmd - vf) / t_v * dt
+            cmd -= s * dt
+        assert vf == pytest.approx(room, rel=1e-2), room
+
+
+def test_planner_with_the_pausing_ramp_predicts_a_trip_at_full_field():
+    """With the RF state machine's ramp (PausingRamp) a prediction in which the gun is outside the
+    full-field capture range for a tick at full field fails (the interlock would trip), where the
+    clock profile without the interlock lands it from the stable hot side."""
+    from rfgun_ros.planning.model import Estimate
+    from rfgun_ros.planning.restart import PausingRamp
+    pl = RecoveryPlanner(PARAMS, restart=PausingRamp(30.0))
+    pl._rf_end_t, pl._t_now, pl._field_now = 0.0, 100.0, 1.0
+    x_op = pl.mpc.model.lin.x_op
+    hot = 1.3 * capture_half_width_K(PARAMS, 1.0)
+    x = (T_RES + hot, float(x_op[2]), pl.valve_op, float(x_op[4]), float(x_op[5]))
+    est = Estimate(x, PARAMS.cold_water_degC, 1.0, tuple([x[1]] * 40), pl.heater_op, pl.valve_op)
+    assert math.isinf(pl.predict_landing(est, 1.0))
+    # the clock profile has no interlock: the stable hot side is landed from there
+    clock = RecoveryPlanner(PARAMS, restart=RampRestart(0.0, 30.0))
+    clock._rf_end_t, clock._t_now = 0.0, 100.0
+    assert math.isfinite(clock.predict_landing(est, 1.0))

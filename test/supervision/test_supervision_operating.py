@@ -151,3 +151,15 @@ def test_graph_planner_returns_the_mpc_command_uncut_in_operation(monkeypatch):
     assert pl.mode == OPERATION and v == wanted
     runner.advance(v, runner.p_for_W)
     assert runner.valve_applied == m.valve_applied + 0.05 and runner.rate_limited == 1
+
+
+def test_graph_planner_can_plan_with_the_interlocks_pausing_ramp():
+    """On request the graph's planner steps the field along its predictions as the RF state machine does (the
+    ramp of the scenario's interlock pauses on unheld pulses), from the LLRF's reported field."""
+    from rfgun_ros.planning.restart import PausingRamp
+    from rfgun_ros.scenario import load_scenario
+    from rfgun_ros.supervision.operating import make_planner
+    sc = load_scenario("trip_10s")
+    pl = make_planner(sc, pausing_ramp=True)
+    assert isinstance(pl.restart, PausingRamp) and pl.restart.ramp_s == sc.rf_interlock.ramp_s
+    assert not isinstance(make_planner(sc).restart, PausingRamp)     # the default: the clock profile
