@@ -9,7 +9,9 @@ while the ramp was running (mK). The two sweeps of the doc::
     nice -n 19 .venv/bin/python bench/bench_recovery_seeds.py --off 60:70 --seeds 41:301
     nice -n 19 .venv/bin/python bench/bench_recovery_seeds.py --off 55:155 --seeds 1:81
 
-``--pausing-ramp`` and ``--valve-braking``: the experimental planner options measured in the doc.
+``--pausing-ramp`` and ``--valve-braking``: the experimental planner options measured in the doc;
+``--edge-ramp``: the hot-edge ramp (``make_planner(edge_ramp=True)``: heat beyond the hot edge,
+ride it, glide in; docs/recovery.md "Robustness").
 
 About 3 s per seed (one process; run it alone on a loaded machine).
 """
@@ -62,8 +64,10 @@ def main(argv=None) -> int:
     ap.add_argument("--pausing-ramp", action="store_true",
                     help="plan with the interlock's pausing ramp (make_planner(pausing_ramp=True))")
     ap.add_argument("--valve-braking", action="store_true", help="PlannerConfig(valve_braking=True)")
+    ap.add_argument("--edge-ramp", action="store_true",
+                    help="the hot-edge ramp: make_planner(edge_ramp=True)")
     a = ap.parse_args(argv)
-    kw = {"pausing_ramp": a.pausing_ramp}
+    kw = {"pausing_ramp": a.pausing_ramp, "edge_ramp": a.edge_ramp}
     if a.valve_braking:
         from rfgun_ros.planning.planner import PlannerConfig
         kw["config"] = PlannerConfig(valve_braking=True)

@@ -142,10 +142,15 @@ class Predictor:
     def step(self, valve: float, heater: float, field: float) -> float:
         """One control period with the inputs held; returns the forward power of the tick (W)."""
         t_g = self.sim.x[0]
-        p_for = llrf_forward_power_W(self.plant, t_g, self.t_res, field)
-        u = (self.t_res, p_for, heater, valve, self.t_cw, self.pump)
-        self.sim.step(u, self.period_s, detune_degC=t_g if p_for > 0 else None)
-        return p_for
+        return self.step_power(valve, heater, llrf_forward_power_W(self.plant, t_g, self.t_res, field))
+
+    def step_power(self, valve: float, heater: float, p_for_W: float) -> float:
+        """One control period with the inputs held and the tick's average forward power ``p_for_W``
+        (W), the amplitude loop having set it for the detuning at T_g(t_k) (eqs. (15), (19))."""
+        t_g = self.sim.x[0]
+        u = (self.t_res, p_for_W, heater, valve, self.t_cw, self.pump)
+        self.sim.step(u, self.period_s, detune_degC=t_g if p_for_W > 0 else None)
+        return p_for_W
 
 
 @dataclass(frozen=True)
@@ -161,7 +166,8 @@ class LawTuning:
 def inversion_law(plant: GunPlant, x, t_cw: float, pump: float, t_heater_in: float, p_diss_W: float,
                   target_degC: float, valve_pref: float, tune: LawTuning,
                   heater_idle: float | None = None, t1_floor: float | None = None,
-                  integral: float = 0.0, valve_slew_per_s: float | None = None) -> tuple[float, float, float]:
+                  integral: float = 0.0, valve_slew_per_s: float | None = None,
+                  t1_target: float | None = None) -> tuple[float, float, float]:
     """(valve, heater, T_1*) from the model solved backwards (module doc); fractions 0..1.
 
     ``x``: the 5 states; ``t_heater_in``: the heater inlet T_1(t - T_d21 - T_d32) (degC);
@@ -174,7 +180,8 @@ def inversion_law(plant: GunPlant, x, t_cw: float, pump: float, t_heater_in: flo
     ``integral``: valve correction (1) of the caller's integral action on T_1 - T_1* (model error);
     ``valve_slew_per_s``: if given, the drive's slew limit (1/s): the command leads valve_filt by at
     most what a reversal at that rate still stops at the valve position that holds T_1 = T_1*
-    (no wind-up of the lead against the slew limit: the valve would overshoot and T_1 with it).
+    (no wind-up of the lead against the slew limit: the valve would overshoot and T_1 with it);
+    ``t1_target``: if given, T_1* itself (degC; the gun balance is not inverted, no floor).
     """
     p = plant.params
     cw = p.water_heat_capacity_J_m3K
@@ -189,6 +196,8 @@ def inversion_law(plant: GunPlant, x, t_cw: float, pump: float, t_heater_in: flo
         / p.k_pipe_gun_W_K
     if t1_floor is not None and t1_star < t1_floor:
         t1_star = t1_floor     # landing from the hot side: never colder than the capture equilibrium
+    if t1_target is not None:
+        t1_star = t1_target
     # eq. (4) backwards: net heat the inflow must bring to the pipe water (W)
     q_in = (cw * p.pipe_water_volume_m3 * (t1_star - t_1) / tune.tau_1_s
             + p.k_pipe_gun_W_K * (t_1 - t_g) + p.k_pipe_env_W_K * (t_1 - p.env_temperature_degC))
@@ -248,6 +257,26 @@ def valve_lead_limit(room: float, slew_per_s: float, t_v_s: float) -> float:
     return max(d, 0.0)
 
 
+class GlideLaw:
+    """The last part of a field ramp from the hot edge (``edge_paced_ramp`` of the planner): the
+    return temperature held at the full-field capture equilibrium T_1,eq(1) (eq. (6) at T_g = T_res
+    with the RF heat (R_L/R_sh) P_0), i.e. the water's cooling fixed at the full-field RF heat. The
+    gun leaves the hot edge and the ramp then raises the RF heat to that cooling while the gun
+    glides inwards: with the cooling fixed the gun loses int (R_L/R_sh) P_0 (1 - f(t)^2) dt
+    (eqs. (6), (7), (15)) by the end of the ramp and arrives with dT_g/dt ~ 0 and the valve at rest
+    (no swing). Same call as :class:`LandingLaw` (the integral is not advanced)."""
+
+    def __init__(self, law: LandingLaw, offset_K: float = 0.0):
+        self.law, self.offset_K = law, offset_K
+
+    def __call__(self, x, t_cw, pump, t_heater_in, field, p_now_W, target_degC=None):
+        integral = self.law.integral
+        out = self.law(x, t_cw, pump, t_heater_in, 1.0, p_now_W, target_degC,
+                       t1_target=self.law.t1_equilibrium(1.0) + self.offset_K)
+        self.law.integral = integral
+        return out
+
+
 class LandingLaw:
     """The landing on T_res from the hot side with integral action on T_1 (one object per user).
 
@@ -282,12 +311,16 @@ class LandingLaw:
         return p_now_W
 
     def __call__(self, x, t_cw: float, pump: float, t_heater_in: float, field: float, p_now_W: float,
-                 target_degC: float | None = None) -> tuple[float, float]:
+                 target_degC: float | None = None, t1_floor: float | None = None,
+                 t1_target: float | None = None) -> tuple[float, float]:
+        """(valve, heater); ``t1_floor`` (degC): a T_1 floor other than the capture equilibrium's;
+        ``t1_target`` (degC): T_1* itself (:func:`inversion_law`)."""
         target = self.t_res if target_degC is None else target_degC
+        floor = self.t1_equilibrium(field) + self.floor_offset_K if t1_floor is None else t1_floor
         v, h, t1_star = inversion_law(self.plant, x, t_cw, pump, t_heater_in, self.planned_heat_W(x[0], field, p_now_W),
                                       target, self.valve_op * field * field, self.tune, heater_idle=self.heater_idle,
-                                      t1_floor=self.t1_equilibrium(field) + self.floor_offset_K,
-                                      integral=self.integral, valve_slew_per_s=self.valve_slew_per_s)
+                                      t1_floor=floor, integral=self.integral,
+                                      valve_slew_per_s=self.valve_slew_per_s, t1_target=t1_target)
         err = x[1] - t1_star
         if abs(err) < self.gate_K and 0.0 < v < 1.0:
             self.integral += self.ki * err * self.period_s

@@ -41,8 +41,8 @@ from rfgun_ros.errors import ConfigError
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP
 from rfgun_ros.model.parameters import PlantParams
 from rfgun_ros.model.plant import GunPlant
-from rfgun_ros.planning.model import (Estimate, LandingLaw, LawTuning, Predictor, StateEstimator, dissipated_W,
-                                      inversion_law)
+from rfgun_ros.planning.model import (Estimate, GlideLaw, LandingLaw, LawTuning, Predictor, StateEstimator,
+                                      dissipated_W, inversion_law)
 from rfgun_ros.planning.restart import RfRestart
 from rfgun_ros.planning.rig import DEFAULT_MAX_HEATER_STEP, RfStatus
 
@@ -128,10 +128,26 @@ class PlannerConfig:
     predicted_trip_ticks: int = 1       # with the pausing ramp (the RF state machine): a prediction with
                                         # this many ticks unheld at full field fails (the interlock trips
                                         # after 10 unheld pulses = one 1 s tick at 10 Hz)
+    ramp_pulse_level: bool = False      # with the pausing ramp: step the predicted field pulse by pulse as the
+                                        # RF state machine does (held pulses advance it up to the capture edge
+                                        # of the tick's T_g, eqs. (15), (18)) instead of a whole tick held or not
+    predicted_cold_margin_pulses: float = 0.0  # with ramp_pulse_level: a prediction that, once inside the
+                                        # capture range, comes closer to its cold edge than the cooling of the
+                                        # copper by this many missed RF pulses, (R_L/R_sh) f^2 P_0 / (f_rep C_g)
+                                        # (eqs. (6), (7), (36); 31 mK per pulse at full field), fails (the cliff)
+    predicted_trip_margin_K: float = 0.0  # ... a tick at full field also counts as unheld when T_g is within
+                                        # this margin of the capture edge (0: the edge itself)
     valve_braking: bool = False         # True: the landing's valve lead is limited so that a reversal at
                                         # the slew limit stops the valve where it holds T_1 at T_1*
                                         # (experimental: measured, it moved the second trips to other
                                         # seeds, 22 -> 19 of 260 with the pausing ramp; docs/recovery.md)
+    edge_paced_ramp: bool = False       # True: during the LLRF's field ramp (restarting, f < 1) keep heating
+                                        # until the gun is beyond the hot edge of the present field's capture
+                                        # range (ramp paused), then land from above: the field then advances
+                                        # only as the water's cooling takes over the RF heat (EXPERIMENTAL)
+    edge_cooling_share: float = 0.6     # ... the water's cooling then rises at most at this share of the
+                                        # fastest rise of the RF heat the ramp can give (d/dt (R_L/R_sh) f^2 P_0
+                                        # = 2 f (R_L/R_sh) P_0 / ramp_s, eqs. (7), (15)): the ramp can follow
     ready_K: float = 0.005              # start-up: the RF is permitted when the gun is within 5 mK
     ready_ticks: int = 30               # ... for 30 ticks
 
@@ -177,6 +193,10 @@ class RecoveryPlanner:
         self.valve_op = float(self.mpc.op.valve)
         self.heater_op = float(params.heater_fraction)
         self.law = self._make_law(self.cfg.land.tau_g_s, self.cfg.land.tau_1_s, self.cfg.land_floor_offset_K)
+        self._w_full = capture_half_width_K(params, 1.0)
+        # the copper's cooling by one missed RF pulse at full field (K): (R_L/R_sh) P_0 / (f_rep C_g)
+        self._pulse_cooling_K = params.coupling_ratio * params.forward_power_W / (
+            params.rf_repetition_Hz * params.gun_heat_capacity_J_K)
         self.reset(self.valve_op, self.heater_op)
 
     def set_resonance(self, t_res_degC: float) -> None:
@@ -209,6 +229,10 @@ class RecoveryPlanner:
         self._prev_rf_state = "on"
         self._field_now = 1.0
         self._t_now = math.nan
+        self._edge_reached = False
+        self._ride_floor = math.nan
+        self._ride_done = False
+        self._p_for_tick = math.nan
         self.estimator.reset(valve)
         self.info = PlannerInfo()
         self.transitions: list[tuple[float, str, str]] = []
@@ -230,6 +254,11 @@ class RecoveryPlanner:
             self._rf_end_t = m.t_s                   # first tick after it: the restart profile runs
         self._prev_rf_state = rf.state
         self._field_now = float(rf.field_fraction) if rf.on else 0.0
+        if math.isfinite(m.p_cav_W):    # this tick's forward power from the LLRF's cavity power (eq. (19))
+            tp = self.params.detuning_coeff_per_K * (m.t_g - self.t_res)
+            self._p_for_tick = m.p_cav_W * (1.0 + tp * tp)
+        else:
+            self._p_for_tick = math.nan
         t_g = est.x[0]
         dev = t_g - self.t_res
         # hand-over: inside the band long enough and the valve back near the operating point's (the
@@ -278,6 +307,9 @@ class RecoveryPlanner:
             self.law = self._make_law(cfg.land.tau_g_s, cfg.land.tau_1_s, cfg.land_floor_offset_K)
             self._selected = False
             self._cand_t, self._cand_i, self._rr, self._pending = {}, 0, 0, None
+            self._edge_reached = False
+            self._ride_floor = math.nan
+            self._ride_done = False
         if mode == STARTUP:
             self.rf_permit = False
             self._ready = 0
@@ -309,7 +341,42 @@ class RecoveryPlanner:
         f = rf.field_fraction
         p_now = self.params.coupling_ratio * m.p_cav_W if math.isfinite(m.p_cav_W) else \
             dissipated_W(self.plant, est.x[0], self.t_res, f)
-        if self.phase == "heat" and abs(est.x[0] - self.t_res) <= cfg.predict_within_K:
+        # the hot-edge ramp (edge_paced_ramp): while the LLRF ramps the field, heat the gun beyond the hot
+        # edge of the partial field's capture range (edge_wait), ride that edge (the field follows the
+        # water's cooling, :meth:`_ride`), glide in with the cooling at the full-field RF heat once the
+        # prediction lands (:class:`GlideLaw`); the plain landing law after the ramp
+        edge_wait = riding = False
+        ramping = cfg.edge_paced_ramp and rf.state == "restarting" and f < 1.0
+        if ramping and self._edge_reached and est.x[0] - self.t_res < -capture_half_width_K(self.params, f):
+            # fell off the cold edge of the partial field's range: heat up to the hot edge again
+            self._edge_reached = self._ride_done = False
+            log.info("t = %.0f s: hot-edge ride: the gun fell off the cold edge at f = %.2f", m.t_s, f)
+        if ramping and self._edge_reached and not self._ride_done:
+            # riding the hot edge: leave it for the glide on the first tick whose prediction (the
+            # pausing ramp along the predicted T_g, no unheld tick at full field) lands
+            info.predictions = 1
+            glide = GlideLaw(self._make_law(cfg.land.tau_g_s, cfg.land.tau_1_s, cfg.land_floor_offset_K))
+            ok = math.isfinite(self.predict_landing(est, f, glide))
+            if ok:
+                self._ride_done = True
+                log.info("t = %.0f s: hot-edge ride: glide predicted to land at f = %.2f", m.t_s, f)
+            else:
+                riding = True
+        gliding = ramping and self._ride_done
+        if ramping and not self._edge_reached:
+            w = capture_half_width_K(self.params, f)
+            if est.x[0] - self.t_res > w:
+                self._edge_reached = True
+                self._ride_floor = est.x[1]
+                self.phase = "land"
+                # the ride and the glide are the plan of this landing: no choice among the landing
+                # tunings (their predictions assume the plain landing law); the default one after the ramp
+                self._selected = True
+                self._cand_t, self._pending = {}, None
+            else:
+                edge_wait = True
+                self.phase = "heat"
+        if self.phase == "heat" and not edge_wait and abs(est.x[0] - self.t_res) <= cfg.predict_within_K:
             info.predictions = 1
             info.predicted_ok = math.isfinite(self.predict_landing(est, f))
             if info.predicted_ok:
@@ -324,7 +391,39 @@ class RecoveryPlanner:
             info.predictions += self._select_step(est, f, m.t_s)
         info.phase = self.phase
         target = self.t_res + (cfg.hot_target_K if self.phase == "heat" else 0.0)
+        if edge_wait:
+            target = self.t_res + capture_half_width_K(self.params, f) + cfg.hot_target_K
+        elif riding:
+            return self._ride(est, t_in, f, p_now)
+        elif gliding:
+            return GlideLaw(self.law)(est.x, est.t_cw, est.pump, t_in, 1.0, p_now, self.t_res)
         return self.law(est.x, est.t_cw, est.pump, t_in, self._field_ahead(0.0, f), p_now, target)
+
+    def _ride(self, est: Estimate, t_in: float, f: float, p_now: float) -> tuple[float, float]:
+        """The landing from the hot edge while the field ramps (``edge_paced_ramp``).
+
+        Beyond the hot edge of the present field's capture range the LLRF does not hold the field
+        and the ramp pauses; the gun dissipates (R_L/R_sh) P_max / (1 + tan^2 psi) (eq. (19)), which
+        rises steeply as it cools (stable branch), so the gun sits where that heat equals the water's
+        cooling k_cg (T_g - T_1) (eq. (6)) and the field fraction follows the cooling. The law plans
+        with the full-field heat (R_L/R_sh) P_0 and the target T_res (eq. (6) backwards), but the
+        return temperature T_1* may fall only at ``edge_cooling_share`` of the rate at which the
+        ramp can raise the RF heat, 2 f (R_L/R_sh) P_0 / (ramp_s k_cg) (K/s; eqs. (6), (7), (15)):
+        if the water gets ahead of the field the gun cools into the range, the ramp runs faster
+        than the cooling rises and the gun warms back to the hot edge (it cannot fall through the
+        range to the cold cliff); the valve (eqs. (4), (28)-(31), (29)) follows a rate it can
+        deliver, no lead winds up against its slew limit."""
+        p = self.params
+        ramp_s = float(getattr(self.restart, "ramp_s", 0.0) or 0.0)
+        rate = self.cfg.edge_cooling_share * 2.0 * f * p.coupling_ratio * p.forward_power_W / \
+            (max(ramp_s, self.period_s) * p.k_pipe_gun_W_K)
+        if not math.isfinite(self._ride_floor):
+            self._ride_floor = est.x[1]
+        self._ride_floor -= rate * self.period_s
+        integral = self.law.integral
+        v, h = self.law(est.x, est.t_cw, est.pump, t_in, 1.0, p_now, self.t_res, t1_floor=self._ride_floor)
+        self.law.integral = integral      # no integral action while T_1* moves (it is a ramp, not an error)
+        return v, h
 
     def _field_ahead(self, dt_s: float, present: float = 1.0) -> float:
         """The field fraction the law plans with: the restart profile ``field_lead_s`` ahead (the
@@ -375,7 +474,53 @@ class RecoveryPlanner:
         if pausing:
             field = self._field_now      # the LLRF's report; stepped along the prediction below
         unheld_full = 0
+        inside_seen = False
+        pulse_level = pausing and cfg.ramp_pulse_level
         for k in range(cfg.horizon_s):
+            if pulse_level:
+                x = pr.x
+                # the RF state machine pulse by pulse: this tick's pulses have run (the LLRF's report:
+                # its forward power and the field after them); later ticks' pulses from the predicted T_g
+                if k == 0 and math.isfinite(self._p_for_tick):
+                    p_tick, f_end, unheld = self._p_for_tick, field, False
+                    tp0 = self.params.detuning_coeff_per_K * (x[0] - self.t_res)
+                    p_loop = min(field * field * self.params.forward_power_W * (1.0 + tp0 * tp0),
+                                 self.params.klystron_max_power_W)     # ~ the loop's power at the last pulse
+                else:
+                    if k == 0:
+                        p_loop = 0.0
+                    p_tick, f_end, unheld, p_loop = self._tick_pulses(field, x[0], p_loop)
+                tp = self.params.detuning_coeff_per_K * (x[0] - self.t_res)
+                p_diss = self.params.coupling_ratio * p_tick / (1.0 + tp * tp)
+                v, h = law(x, est.t_cw, est.pump, hist[-1 - n_del], self._field_ahead(0.0, f_end), p_diss)
+                v_app = _slew(v, v_app, self.max_valve_step)
+                h_app = _slew(h, h_app, self.max_heater_step)
+                dev0 = x[0] - self.t_res
+                if k > 0 and f_end >= 1.0:
+                    # the interlock counts unheld pulses at full field: a predicted second trip
+                    bad = unheld or abs(dev0) > self._w_full - cfg.predicted_trip_margin_K
+                    unheld_full = unheld_full + 1 if bad else 0
+                    if unheld_full >= cfg.predicted_trip_ticks:
+                        return math.inf
+                if cfg.predicted_cold_margin_pulses > 0.0 and f_end > 0.0:
+                    w = capture_half_width_K(self.params, f_end)
+                    if abs(dev0) <= w:
+                        inside_seen = True
+                    margin = cfg.predicted_cold_margin_pulses * self._pulse_cooling_K * f_end * f_end
+                    if inside_seen and dev0 < -w + margin:
+                        return math.inf
+                pr.step_power(v_app, h_app, p_tick)
+                field = f_end
+                hist.append(pr.x[1])
+                dev = pr.x[0] - self.t_res
+                if abs(dev) > band:
+                    last_out = k
+                    if near and dev < -cfg.fallback_K:
+                        return math.inf
+                elif k - last_out >= cfg.hold_s:
+                    break
+                near = near or abs(dev) < 0.05
+                continue
             x = pr.x
             f_law = field
             if pausing:
@@ -390,6 +535,8 @@ class RecoveryPlanner:
                 held = self._held(field, x[0])
                 if field >= 1.0:
                     # the interlock counts unheld pulses at full field: a predicted second trip
+                    if held and cfg.predicted_trip_margin_K > 0.0:
+                        held = abs(x[0] - self.t_res) <= self._w_full - cfg.predicted_trip_margin_K
                     unheld_full = 0 if held else unheld_full + 1
                     if unheld_full >= cfg.predicted_trip_ticks:
                         return math.inf
@@ -406,6 +553,37 @@ class RecoveryPlanner:
                 break                        # inside for hold_s: back for good (the law holds it there)
             near = near or abs(dev) < 0.05
         return (last_out + 1) * self.period_s if last_out < cfg.horizon_s - cfg.hold_s else math.inf
+
+    def _tick_pulses(self, field: float, t_g: float, p_loop: float) -> tuple[float, float, bool, float]:
+        """One tick of the RF state machine's ramp at the gun temperature ``t_g`` (degC, held over the
+        tick, as the LLRF sees it) from the amplitude loop's forward power ``p_loop`` (W) of the last
+        pulse: (average forward power W, field fraction after the tick, whether a pulse at full field
+        was unheld, the loop's power after the tick W). A pulse holds the field fraction f while
+        f^2 P_0 (1 + tan^2 psi) <= P_max (eqs. (15), (18)); the loop moves its power towards
+        min(that, P_max) with its time constant (``llrf_amplitude_time_constant_s``, as
+        :class:`rfgun_ros.model.llrf.AmplitudeLoop`); in the ramp each held pulse advances f by its
+        length / ramp_s, so within a tick the field climbs to the capture edge
+        sqrt(P_max / (P_0 (1 + tan^2 psi))) and pauses there."""
+        p = self.params
+        ramp_s = float(getattr(self.restart, "ramp_s", 0.0) or 0.0)
+        tp = p.detuning_coeff_per_K * (t_g - self.t_res)
+        q = p.forward_power_W * (1.0 + tp * tp)
+        n = max(1, int(round(self.period_s * p.rf_repetition_Hz)))
+        step = self.period_s / n / ramp_s if ramp_s > 0.0 else 1.0
+        a = 1.0 - math.exp(-self.period_s / n / p.llrf_amplitude_time_constant_s)
+        total = 0.0
+        unheld_full = False
+        f = field
+        for _ in range(n):
+            req = f * f * q
+            p_loop += a * (min(req, p.klystron_max_power_W) - p_loop)
+            total += p_loop
+            if req <= p.klystron_max_power_W:
+                if f < 1.0:
+                    f = min(1.0, f + step)
+            else:
+                unheld_full = unheld_full or f >= 1.0
+        return total / n, f, unheld_full, p_loop
 
     def _select_step(self, est: Estimate, field: float, t_s: float) -> int:
         """Evaluate the next landing candidate (nonlinear MPC over the candidate set, spread over

@@ -155,16 +155,35 @@ class GraphTwin:
         return out
 
 
+def edge_ramp_config(base=None):
+    """The planner configuration of the hot-edge ramp (docs/recovery.md "Robustness"): during the
+    LLRF's field ramp heat the gun beyond the hot edge of the partial field's capture range, ride
+    that edge (the field follows the water's cooling), and glide in with the cooling fixed at the
+    full-field RF heat once the prediction -- the RF state machine pulse by pulse, a margin of one
+    missed pulse's cooling to the cold edge, CAPTURE_MARGIN_K to the edge at full field -- lands.
+    Use with ``make_planner(..., pausing_ramp=True)``. ``base``: a PlannerConfig to start from."""
+    import dataclasses
+
+    from rfgun_ros.planning.planner import PlannerConfig
+    return dataclasses.replace(base or PlannerConfig(), edge_paced_ramp=True, ramp_pulse_level=True,
+                               predicted_cold_margin_pulses=1.0, predicted_trip_margin_K=CAPTURE_MARGIN_K)
+
+
 def make_planner(scenario, params=None, *, run_mpc: bool = True, pausing_ramp: bool = False,
-                 config=None) -> GraphPlanner:
+                 config=None, edge_ramp: bool = False) -> GraphPlanner:
     """The planner for ``scenario``: on the controller's model (``params``, default the
     scenario's), with the restart profile of its RF interlock (the field ramp from the start of
     ``restarting``; the interlock's reset delay is part of ``tripped``). ``pausing_ramp``: plan
     with the interlock's ramp that pauses on unheld pulses (:class:`~rfgun_ros.planning.restart.PausingRamp`,
     stepped from the LLRF's reported field along each prediction, a prediction failing on a tick
     unheld at full field) instead of the clock profile (experimental, docs/recovery.md
-    "Robustness"); ``config``: a :class:`~rfgun_ros.planning.planner.PlannerConfig`."""
+    "Robustness"); ``config``: a :class:`~rfgun_ros.planning.planner.PlannerConfig`; ``edge_ramp``:
+    the hot-edge ramp (:func:`edge_ramp_config` over ``config``, with the pausing ramp; opt-in,
+    docs/recovery.md "Robustness")."""
     from rfgun_ros.planning.restart import PausingRamp, RampRestart
+    if edge_ramp:
+        config = edge_ramp_config(config)
+        pausing_ramp = True
     p = params or scenario.model_params()
     ramp_s = scenario.rf_interlock.ramp_s
     restart = PausingRamp(ramp_s) if pausing_ramp else RampRestart(0.0, ramp_s)
@@ -182,4 +201,4 @@ def run_graph_twin(scenario, params=None, **planner_kw):
 
 
 __all__ = ["CAPTURE_MARGIN_K", "GraphPlanner", "GraphTwin", "PLANNER_MODE_NAMES", "SUPERVISOR_MODES",
-           "effective_mode", "graph_decide_mode", "make_planner", "rf_status", "run_graph_twin", "shift_heater_disturbance"]
+           "edge_ramp_config", "effective_mode", "graph_decide_mode", "make_planner", "rf_status", "run_graph_twin", "shift_heater_disturbance"]

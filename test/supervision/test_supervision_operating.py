@@ -163,3 +163,62 @@ def test_graph_planner_can_plan_with_the_interlocks_pausing_ramp():
     pl = make_planner(sc, pausing_ramp=True)
     assert isinstance(pl.restart, PausingRamp) and pl.restart.ramp_s == sc.rf_interlock.ramp_s
     assert not isinstance(make_planner(sc).restart, PausingRamp)     # the default: the clock profile
+
+
+def test_edge_ramp_is_opt_in_and_configures_the_pausing_ramp():
+    """``make_planner(edge_ramp=True)``: the pausing ramp and the hot-edge configuration; off by default."""
+    from rfgun_ros.planning.restart import PausingRamp
+    from rfgun_ros.scenario import load_scenario
+    from rfgun_ros.supervision.operating import edge_ramp_config, make_planner
+    sc = load_scenario("trip_10s")
+    pl = make_planner(sc, edge_ramp=True)
+    assert isinstance(pl.restart, PausingRamp)
+    assert pl.cfg.edge_paced_ramp and pl.cfg.ramp_pulse_level
+    assert pl.cfg.predicted_cold_margin_pulses == 1.0 and pl.cfg.predicted_trip_margin_K == CAPTURE_MARGIN_K
+    default = make_planner(sc).cfg
+    assert not default.edge_paced_ramp and not default.ramp_pulse_level
+    assert default.predicted_cold_margin_pulses == 0.0 and default.predicted_trip_margin_K == 0.0
+    assert edge_ramp_config(dataclasses.replace(default, hold_s=30)).hold_s == 30
+
+
+def test_predicted_ramp_tick_is_the_llrfs_pulses():
+    """The prediction's tick of the RF state machine (pulse by pulse: the ramp advances on held pulses up to
+    the capture edge of the tick's T_g, the amplitude loop's power with its lag) is the LLRF's tick."""
+    from rfgun_ros.loop import LlrfRunner
+    from rfgun_ros.model.rf_state import RESTARTING
+    from rfgun_ros.supervision.operating import make_planner
+    sc = scenario_from_mapping({"format": "rfgun_ros/scenario/1", "name": "ramp", "duration_s": 60,
+                                "control_period_s": 1.0, "llrf_model": "amplitude_loop",
+                                "sensor_noise_std_K": 0.0, "rf_off": [[0.0, 1.0]]})
+    pl = make_planner(sc, edge_ramp=True)
+    t_res = sc.true_params().resonance_temperature_degC
+    for dev_K, f0 in ((0.0, 0.2), (0.09, 0.55), (0.0697, 0.66), (0.036, 0.98), (0.045, 0.98), (-0.05, 0.6)):
+        llrf = LlrfRunner(sc, initial_rf_state=RESTARTING)
+        llrf.rf._ramp_done_s = f0 * sc.rf_interlock.ramp_s       # the ramp at field fraction f0
+        p_prev = llrf.llrf.power_W = min(f0 * f0 * PARAMS.forward_power_W * (1.0 + (26.0 * dev_K) ** 2),
+                                         PARAMS.klystron_max_power_W)
+        p_avg, _ = llrf.tick(100.0, t_res + dev_K)
+        p_pred, f_pred, _unheld, _p = pl._tick_pulses(f0, t_res + dev_K, p_prev)
+        ramp_after = 1.0 if llrf.rf.state == "on" else min(llrf.rf._ramp_done_s / sc.rf_interlock.ramp_s, 1.0)
+        assert f_pred == pytest.approx(ramp_after, abs=1e-9), (dev_K, f0)
+        assert p_pred == pytest.approx(p_avg, rel=1e-9), (dev_K, f0)
+
+
+def test_edge_ramp_lands_a_seed_that_trips_with_the_default_planner():
+    """Seed 49 of the robustness sweep (10 s trip, docs/recovery.md "Robustness"): the default planner trips
+    the RF a second time at the end of the field ramp; the hot-edge ramp does not and is back as fast."""
+    from rfgun_ros.model.rf_state import STATE_CODES
+    from rfgun_ros.planning.rig import recovery_time_s
+    from rfgun_ros.supervision.operating import run_graph_twin
+    sc = scenario_from_mapping({"format": "rfgun_ros/scenario/1", "name": "seed49", "duration_s": 1500,
+                                "control_period_s": 1.0, "seed": 49, "llrf_model": "amplitude_loop",
+                                "sensor_noise_std_K": 0.001, "rf_off": [[60.0, 70.0]]})
+    out = {}
+    for edge in (False, True):
+        lg, _ = run_graph_twin(sc, edge_ramp=edge)
+        code = lg.rf_state_code
+        k3 = int(np.argmax(code == STATE_CODES["restarting"]))
+        trips = int(np.sum((code[k3:-1] != STATE_CODES["tripped"]) & (code[k3 + 1:] == STATE_CODES["tripped"])))
+        out[edge] = (trips, recovery_time_s(lg.t_s, lg.t_g_true, float(lg.t_res[-1]), 70.0))
+    assert out[False][0] >= 1
+    assert out[True][0] == 0 and out[True][1] <= out[False][1] and out[True][1] < 740.0
