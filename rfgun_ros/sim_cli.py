@@ -133,6 +133,10 @@ def run_sim(args) -> int:
     if bag.exists():
         raise ConfigError(f"--bag {bag}: file exists; refusing to overwrite (choose another path)")
     scenario_path = str(sc.source)
+    # issue #11: the supervisor's operating modes (recovery planner, heater) in a lockstep-answered
+    # supervised graph; sampled controllers keep #12's modes (the planner needs every tick's inputs)
+    operating = args.controller != "none" and args.timing != "sampled"
+    model_file = args.model_params or args.plant_params
     stats = {n: str(run_dir / f"{n}.stats.json") for n in ("plant_sim", "llrf_emulator", "controller", "mcap_recorder",
                                                            "supervisor", "backup_controller")}
     params = {
@@ -149,14 +153,17 @@ def run_sim(args) -> int:
                       # sampled: /clock every 0.1 s and commands applied from their stamps at 0.1 s
                       # resolution (the controllers' sample phases 0.1 / 0.3 s, msg_conventions.md)
                       **({"clock_substeps": 10, "integration_step_s": 0.1} if args.timing == "sampled" else {}),
+                      "heater_commander": "supervisor" if operating else "",
                       "plant_params_file": str(Path(args.plant_params).resolve()) if args.plant_params else ""},
         # the supervisor (#12): set point from the scenario's profile; AUTO = mpc, BACKUP = pid
         # (no use_sim_time: it works on the stamps of /clock and saves the time source's copy)
         "supervisor": {"scenario": scenario_path, "use_sim_time": False, "stats_file": stats["supervisor"],
                        "mode": "AUTO" if args.controller == "mpc" else "BACKUP",
-                       "manage_controllers": args.controller != "none",
-                       # lockstep: the next tick's set point goes out ahead (off the critical path)
-                       "setpoint_ahead": args.mode == "lockstep",
+                       "manage_controllers": args.controller != "none", "operating_modes": operating,
+                       "model_params_file": str(Path(model_file).resolve()) if model_file else "",
+                       # lockstep without the operating modes: the next tick's set point goes out
+                       # ahead (off the critical path); the operating modes answer after the sensors
+                       "setpoint_ahead": args.mode == "lockstep" and not operating,
                        **({"tick_grid_s": load_scenario(scenario_path).control_period_s}
                           if args.timing == "sampled" else {})},
     }
