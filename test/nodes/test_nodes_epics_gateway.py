@@ -38,6 +38,8 @@ from rfgun_ros.bridge.signal_map import load_signal_map
 from rfgun_ros.launcher import Launcher, write_params
 from rfgun_ros.resources import config_path
 
+from plant_log import drop_resent_repeats, resent_ticks   # (test/plant_log.py)
+
 pytestmark = pytest.mark.integration
 
 CLIENT = Path(__file__).with_name("epics_client.py")
@@ -427,10 +429,12 @@ def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
     assert "RFGUN:T_G" in cli_get and "RFGUN:LLRF:PFOR" in cli_get and "ErrorResponse" not in cli_get
 
     # ---- T_g monitored at the tick rate: every tick, in order -------------------------------------
-    ticks = [t for t, _v in ros.t_g]
+    # a tick the plant re-sent (its answer late on a loaded host) is published twice, back to back
+    resent = resent_ticks(tmp_path)
+    ticks = drop_resent_repeats([t for t, _v in ros.t_g], resent)
     assert ticks == [k * 1_000_000_000 for k in range(DURATION_S)], ticks[:5]   # the probe saw every tick once
     tick_ev = [e for e in events["RFGUN:TICK:TIME"] if e[2] != UDF]
-    assert [round(e[0] * 1e9) for e in tick_ev] == ticks
+    assert drop_resent_repeats([round(e[0] * 1e9) for e in tick_ev], resent) == ticks
     tg_ev = [e for e in events["RFGUN:T_G"] if e[2] != UDF]
     # after the last tick the T_g PV goes stale (stale_s 5 wall s): INVALID/TIMEOUT, as the last post
     timeout = [i for i, e in enumerate(tg_ev) if e[2] == TIMEOUT_STATUS]

@@ -23,6 +23,8 @@ from rfgun_ros.bag import read_messages
 from rfgun_ros.launcher import Launcher, recorder_links, write_params
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP
 
+from plant_log import resent_ticks   # (test/plant_log.py)
+
 pytestmark = pytest.mark.integration
 
 WALL_LIMIT_S = 120.0
@@ -174,18 +176,11 @@ def _commands(bag: Path) -> list[tuple[int, str, float]]:
     return sorted(cmds, key=lambda c: c[0])
 
 
-def _resent_ticks(run_dir: Path) -> set[int]:
-    """Stamps (ns) of the ticks plant_sim re-sent (no answer within answer_timeout_s: on a loaded
-    host a first sample can wait for a DDS repair), from its log's warnings."""
-    text = (run_dir / "plant_sim.log").read_text(errors="replace")
-    return {topics.seconds_to_ns(float(t)) for t in re.findall(r"\(t = ([0-9.]+) s\): still waiting .*; re-sending", text)}
-
-
 def _answers(bag: Path, run_dir: Path) -> list[tuple[int, str, float]]:
     """The valve commands, one per answered tick: a tick the plant re-sent may be answered again
     (the answer may have been what was lost), by the same commander with the same valve; such a
     repeat is checked and dropped, any other second command is kept (and fails a per-tick check)."""
-    resent = _resent_ticks(run_dir)
+    resent = resent_ticks(run_dir)
     out: list[tuple[int, str, float]] = []
     for c in _commands(bag):
         if out and out[-1][0] == c[0] and c[0] in resent:
