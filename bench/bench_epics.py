@@ -19,6 +19,15 @@
    row of the same clients at nice 19 for comparison. Then the same with one of the clients stalled (it
    stops reading its socket for good: the server's send buffer to it fills up).
 
+3. ``--blocks TICKS``: the tick time with and without the clients in **one** run. The clients
+   stay connected to every PV throughout; their monitors are switched on and off together every
+   ``--block-s`` (3) wall s (subscriptions created / cleared: test/nodes/epics_client.py toggle).
+   Each on-block's mean tick interval (the plant's T_g publishes, from ``--settle-s`` after the
+   switch) is divided by the mean of the two off-blocks around it: the machine's drifting load
+   hits both sides of each ratio alike, which separate runs seconds or minutes apart cannot give
+   on a shared host. Prints the median, mean, p10 and p90 of those ratios (goal <= 1.05).
+
+    .venv/bin/python bench/bench_epics.py --no-latency --blocks 40000 [--block-s 3] [--client-nice 19]
     .venv/bin/python bench/bench_epics.py [--ticks 2000] [--repeats 3] [--clients 10] [--stalled-repeats 2]
                                           [--client-nice 19|idle] [--gateway-nice 10]
 
@@ -30,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import random
 import re
@@ -52,7 +62,8 @@ CLIENT = ROOT / "test" / "nodes" / "epics_client.py"
 # ---- the timed plant (this file, run with --timed-plant) ------------------------------------------
 def timed_plant(argv) -> int:
     """plant_sim that notes the wall time just before each T_g publish (JSON at exit:
-    [[value, wall s], ...] to $BENCH_PUB_TIMES)."""
+    [[value, wall s, stamp ns], ...] to $BENCH_PUB_TIMES) and, if $BENCH_CMD_TIMES is set, the
+    wall time at which each valve command arrives ([[stamp ns, wall s], ...])."""
     from rfgun_ros import topics
     from rfgun_ros.nodes.common import run
     from rfgun_ros.nodes.plant_sim import PlantSim
@@ -60,17 +71,24 @@ def timed_plant(argv) -> int:
     class TimedPlant(PlantSim):
         def __init__(self):
             self.pub_times = []
+            self.cmd_times = []
             super().__init__()
 
         def publish(self, pub, msg):
             t = time.time()
             super().publish(pub, msg)
             if pub.topic_name == topics.SENSOR_TOPICS["t_g"]:
-                self.pub_times.append([msg.temperature, t])
+                self.pub_times.append([msg.temperature, t, topics.stamp_to_ns(msg.header.stamp)])
+
+        def _on_valve(self, msg):
+            self.cmd_times.append([topics.stamp_to_ns(msg.header.stamp), time.time()])
+            super()._on_valve(msg)
 
         def shutdown_hook(self):
             super().shutdown_hook()
             Path(os.environ["BENCH_PUB_TIMES"]).write_text(json.dumps(self.pub_times))
+            if os.environ.get("BENCH_CMD_TIMES"):
+                Path(os.environ["BENCH_CMD_TIMES"]).write_text(json.dumps(self.cmd_times))
 
     return run(TimedPlant, argv, until_done=True)
 
@@ -101,9 +119,9 @@ class Procs:
     def __init__(self, env, log_dir: Path):
         self.env, self.log_dir, self.procs = env, log_dir, []
 
-    def start(self, name, argv, stdout=None, nice: int = 0):
+    def start(self, name, argv, stdout=None, nice: int = 0, stdin=subprocess.DEVNULL):
         log = open(self.log_dir / f"{name}.log", "ab")
-        p = subprocess.Popen(argv, env=self.env, stdout=stdout or log, stderr=log, stdin=subprocess.DEVNULL,
+        p = subprocess.Popen(argv, env=self.env, stdout=stdout or log, stderr=log, stdin=stdin,
                              start_new_session=True, text=stdout is not None,
                              preexec_fn=(lambda: _nice_session(nice)) if nice else None)
         log.close()
@@ -238,7 +256,7 @@ def latency_run(tmp: Path, env: dict, port: int, ticks: int, gateway_nice: int =
     finally:
         probe.close()
         procs.stop()
-    pub = {v: t for v, t in json.loads(pub_file.read_text())}
+    pub = {v: t for v, t, _stamp in json.loads(pub_file.read_text())}
     events = json.loads(mon_out.strip().splitlines()[-1])["events"]["RFGUN:T_G"]
     # the first callback of each published value (a stale PV's INVALID/TIMEOUT post after the
     # end repeats the last value: not an update)
@@ -336,6 +354,116 @@ def tick_run(tmp: Path, env: dict, port: int, ticks: int, clients: int, gateway:
     return float(m.group(2)) / n, cpu / n, cpu_gw / n, cpu_extra / n
 
 
+def pv_names(pv_file: str) -> list[str]:
+    from rfgun_ros.bridge.signal_map import load_signal_map
+    return [p.name for p in load_signal_map(pv_file or None).pvs]
+
+
+# ---- 3. tick time in one run, clients switched on and off in blocks -----------------------------------
+def block_run(tmp: Path, env: dict, port: int, ticks: int, clients: int, block_s: float, settle_s: float,
+              pv_file: str = "", client_nice: int = 19, gateway_nice: int = 10, realtime_rate: float = 0.0) -> dict:
+    """One lockstep run of ``ticks`` with ``clients`` CA clients connected to every PV throughout,
+    their monitors switched on and off together every ``block_s`` wall s (off first). The loop's
+    tick time of each block is the mean interval between the plant's T_g publishes inside it,
+    ``settle_s`` after the clients acknowledged the switch (a switch on makes the server send every
+    PV's value at once). Each on-block is compared with the mean of the off-blocks on either side
+    (drift of the machine's load cancels to first order). Returns the per-block figures and the
+    pair ratios. ``realtime_rate`` > 0: the plant in real time at that many ticks per wall s
+    instead of lockstep; the figure of a block is then the median tick latency, from the plant's
+    T_g publish to the arrival of the valve command answering that tick (the loop's whole
+    critical path: sensors out, LLRF, MPC, command back)."""
+    from rfgun_ros.bridge.signal_map import load_signal_map
+    scn = scenario(tmp, ticks)
+    pf = tmp / "blocks.yaml"
+    timing = {"mode": "realtime", "rate_factor": float(realtime_rate)} if realtime_rate > 0 else {}
+    pf.write_text(yaml.safe_dump({
+        "llrf_emulator": {"ros__parameters": {"scenario": str(scn), "use_sim_time": True}},
+        "mpc_controller": {"ros__parameters": {"scenario": str(scn), "use_sim_time": True}},
+        "supervisor": {"ros__parameters": {"scenario": str(scn), "use_sim_time": True, "manage_controllers": False}},
+        "plant_sim": {"ros__parameters": {"scenario": str(scn), "autostart": False, "linger_s": 0.5,
+                                          "controller_node": "mpc_controller", **timing}},
+        "epics_gateway": {"ros__parameters": {"server_port": port, "interfaces": "127.0.0.1",
+                                              "pv_file": pv_file, "nice": gateway_nice}}}))
+    pub_file, cmd_file = tmp / "pub_times_blocks.json", tmp / "cmd_times_blocks.json"
+    run_dir = tmp / "blocks"
+    run_dir.mkdir()
+    procs = Procs(dict(env, BENCH_PUB_TIMES=str(pub_file), BENCH_CMD_TIMES=str(cmd_file)), run_dir)
+    probe = Probe(int(env["ROS_DOMAIN_ID"]))
+    names = [p.name for p in load_signal_map(pv_file or None).pvs]
+    switches = []      # (state, wall s when every client acknowledged, CPU s so far per group)
+    try:
+        gw = procs.start("epics_gateway", node("rfgun_ros.nodes.epics_gateway") + ros_args(pf))
+        loop = [procs.start("llrf_emulator", node("rfgun_ros.nodes.llrf_emulator") + ros_args(pf)),
+                procs.start("mpc_controller", node("rfgun_ros.nodes.mpc_controller") + ros_args(pf)),
+                procs.start("supervisor", node("rfgun_ros.nodes.supervisor") + ros_args(pf))]
+        plant = procs.start("plant_sim", [sys.executable, __file__, "--timed-plant"] + ros_args(pf))
+        loop.append(plant)
+        probe.wait_subscribed("/rfgun/sensors/t_g", {"epics_gateway", "mpc_controller"})
+        probe.wait_subscribed("/clock", {"supervisor"})
+        mons = [procs.start(f"client{i}", [sys.executable, str(CLIENT), "toggle", *names], stdout=subprocess.PIPE,
+                            stdin=subprocess.PIPE, nice=client_nice) for i in range(clients)]
+        for i, m in enumerate(mons):
+            wait_ready(m, f"client {i}")
+
+        def switch(state: str) -> None:
+            for m in mons:
+                m.stdin.write(state + "\n")
+                m.stdin.flush()
+            for i, m in enumerate(mons):
+                if m.stdout.readline().strip() != state.upper():
+                    raise RuntimeError(f"client {i}: no {state.upper()} acknowledgement")
+            switches.append((state, time.time(), cpu_now()))
+
+        def cpu_now() -> dict:
+            """CPU s so far of the loop's processes, the gateway, the clients (running ones)."""
+            def total(ps):
+                return sum(proc_cpu_s(p.pid) for p in ps if p.poll() is None)
+            return {"loop": total(loop), "gateway": total([gw]), "clients": total(mons)}
+
+        time.sleep(1.0)
+        switch("off")
+        probe.start_plant()
+        state = "off"
+        while plant.poll() is None:
+            end = time.monotonic() + block_s
+            while plant.poll() is None and time.monotonic() < end:
+                time.sleep(0.02)
+            if plant.poll() is None:
+                state = "on" if state == "off" else "off"
+                switch(state)
+        switches.append(("end", time.time(), cpu_now()))
+        plant.wait(timeout=60)
+        for m in mons:
+            m.stdin.close()
+        callbacks = [json.loads(m.stdout.read().strip().splitlines()[-1])["callbacks"] for m in mons]
+    finally:
+        probe.close()
+        procs.stop()
+    pubs = json.loads(pub_file.read_text())
+    t = np.array([tw for _v, tw, _st in pubs])
+    answered = {}
+    for stamp, tw in json.loads(cmd_file.read_text()):
+        answered.setdefault(stamp, tw)            # the first command of each tick
+    lat = np.array([answered.get(st, math.nan) - tw for _v, tw, st in pubs])
+    blocks = []      # (state, figure s, ticks, {group: CPU s per tick over the whole block})
+    for (st, t0, c0), (_nx, t1, c1) in zip(switches[:-1], switches[1:]):
+        inside = (t >= t0 + settle_s) & (t <= t1)
+        sel = t[inside]
+        whole = int(((t >= t0) & (t <= t1)).sum())
+        if sel.size >= (10 if realtime_rate > 0 else 20):
+            # lockstep: mean tick interval; real time: median latency of the answered ticks
+            fig = float(np.nanmedian(lat[inside])) if realtime_rate > 0 else float((sel[-1] - sel[0]) / (sel.size - 1))
+            blocks.append((st, fig, int(sel.size), {k: (c1[k] - c0[k]) / whole for k in c0}))
+    ratios = []
+    for i in range(1, len(blocks) - 1):
+        if blocks[i][0] == "on" and blocks[i - 1][0] == "off" and blocks[i + 1][0] == "off":
+            ratios.append(blocks[i][1] / (0.5 * (blocks[i - 1][1] + blocks[i + 1][1])))
+    ok = lat[np.isfinite(lat)]
+    return {"blocks": blocks, "ratios": ratios, "callbacks": callbacks, "ticks": int(t.size),
+            "latency_ms": {"p50": float(np.percentile(ok, 50) * 1e3), "p99": float(np.percentile(ok, 99) * 1e3),
+                           "unanswered": int((~np.isfinite(lat)).sum())}}
+
+
 def main(argv=None) -> int:
     if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--timed-plant":
         return timed_plant(sys.argv[2:])
@@ -356,6 +484,14 @@ def main(argv=None) -> int:
                     help="nice value of the CA clients (stand-ins for control-room hosts); 0 = the loop's; "
                     "'idle' = the SCHED_IDLE policy (CPU that the loop leaves unused)")
     ap.add_argument("--gateway-nice", type=int, default=10, help="the gateway's nice parameter")
+    ap.add_argument("--blocks", type=int, default=0, metavar="TICKS",
+                    help="instead of the separate runs: one lockstep run of TICKS ticks with the clients "
+                    "connected throughout and their monitors switched on and off every --block-s")
+    ap.add_argument("--block-s", type=float, default=3.0, help="wall s per on/off block (--blocks)")
+    ap.add_argument("--blocks-realtime", type=float, default=0.0, metavar="RATE",
+                    help="--blocks with the plant in real time at RATE ticks per wall s (figure: the median "
+                    "tick latency, T_g publish -> valve command back) instead of lockstep")
+    ap.add_argument("--settle-s", type=float, default=0.5, help="wall s after each switch left out (--blocks)")
     ap.add_argument("--no-nice0-clients", action="store_true",
                     help="skip the runs with the clients at nice 0 (the loop's priority)")
     a = ap.parse_args(argv)
@@ -383,6 +519,34 @@ def main(argv=None) -> int:
                 print(f"monitor latency T_g (plant publish -> pyepics callback), real time 5 ticks/s, gateway "
                       f"nice {nv}: {lat['matched']} of {lat['ticks']} ticks matched: p50 {lat['p50_ms']:.2f} ms, "
                       f"p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms", flush=True)
+        if a.blocks:
+            res = block_run(tmp, env, port, a.blocks, a.clients, a.block_s, a.settle_s, pvf, a.client_nice,
+                            a.gateway_nice, a.blocks_realtime)
+            r = np.array(res["ratios"])
+            on = [b[1] for b in res["blocks"] if b[0] == "on"]
+            off = [b[1] for b in res["blocks"] if b[0] == "off"]
+            what = (f"real time at {a.blocks_realtime:g} ticks per wall s; figure: median tick latency (T_g "
+                    "publish -> valve command back at the plant)" if a.blocks_realtime > 0 else
+                    "lockstep; figure: mean wall time per tick")
+            print(f"one run ({what}), {res['ticks']} ticks (MPC), {a.clients} CA clients "
+                  f"({'SCHED_IDLE' if a.client_nice == IDLE else f'nice {a.client_nice}'}) connected to all "
+                  f"{len(pv_names(pvf))} PVs throughout, monitors on/off every {a.block_s:g} s "
+                  f"({a.settle_s:g} s after each switch left out); gateway nice {a.gateway_nice}")
+            print(f"  blocks: {len(on)} on, {len(off)} off; figure: on median {1e3 * statistics.median(on):.3f} ms, "
+                  f"off median {1e3 * statistics.median(off):.3f} ms; tick latency over the run p50 "
+                  f"{res['latency_ms']['p50']:.3f} ms, p99 {res['latency_ms']['p99']:.3f} ms, "
+                  f"{res['latency_ms']['unanswered']} ticks without a command")
+            print(f"  ratio on / mean of the neighbouring offs, {r.size} on-blocks: median {np.median(r):.3f}, "
+                  f"mean {r.mean():.3f}, p10 {np.percentile(r, 10):.3f}, p90 {np.percentile(r, 90):.3f}; "
+                  f"on-blocks slower than their neighbours: {int((r > 1).sum())} of {r.size}  (goal: <= 1.05)")
+            for k in ("loop", "gateway", "clients"):
+                c_on = statistics.median(b[3][k] for b in res["blocks"] if b[0] == "on")
+                c_off = statistics.median(b[3][k] for b in res["blocks"] if b[0] == "off")
+                print(f"  CPU per tick, {k:8s}: on {1e3 * c_on:.3f} ms, off {1e3 * c_off:.3f} ms (block medians)")
+            print(f"  monitor callbacks per client: {min(res['callbacks'])}..{max(res['callbacks'])}")
+            (tmp / "result_blocks.json").write_text(json.dumps(res))
+            print(f"details: {tmp}")
+            return 0
         if a.repeats == 0:
             return 0
         main_k = f"gateway + {a.clients} clients"

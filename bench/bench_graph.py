@@ -4,16 +4,19 @@ the default scenario cut to ``--hours`` of plant time: real-time factor of the p
 with the supervisor in the loop, against baselines in the same run, interleaved round by round
 (the machine is shared: only ratios within one run mean something):
 
-* ``shipped``: the nodes as shipped (rclpy's EventsExecutor, rfgun_ros.nodes.common.make_executor;
-  the supervisor sends each tick's set point ahead, parameter ``setpoint_ahead``; the recorder at
-  nice 10, parameter ``mcap_recorder.nice``);
+* ``shipped``: ``rfgun sim`` with its defaults (rclpy's EventsExecutor,
+  rfgun_ros.nodes.common.make_executor; the recorder at nice 10, parameter ``mcap_recorder.nice``;
+  the supervisor with issue #11's ``operating_modes``, so it answers each tick after its sensors
+  and ``setpoint_ahead`` does not apply);
 * ``before``: the graph as before 2026-12-20: ``RFGUN_EXECUTOR=single`` (rclpy's
   SingleThreadedExecutor), ``supervisor.setpoint_ahead=false`` and the recorder at nice 0 (151x
   measured so on 2026-12-19);
 * ``events_only``: the EventsExecutor, set point not ahead, recorder nice 0 (what each change gives);
 * ``recorder_nice0``: shipped, but the recorder at the loop's priority (``mcap_recorder.nice=0``);
-* ``tree``: shipped settings, the code of another source tree (``--tree DIR``, e.g. a ``git
-  worktree`` of an older commit; its own defaults): two versions of the code in one run;
+* ``tree``: ``rfgun sim`` of another source tree with that tree's defaults (``--tree DIR``, e.g. a
+  ``git worktree`` of an older commit): two versions of the code in one run. With the tree of
+  289c587 (the graph before the supervisor, whose 288x issue #12 names) the ratio shipped / tree
+  says whether the graph "keeps its speed" on the same machine in the same minutes;
 * ``inprocess``: the same ticks in one process without messaging (rfgun_ros.loop.run_closed_loop).
 
 Where the time goes: the CPU time of every node process per tick (from the nodes' stats files,
@@ -45,8 +48,9 @@ from rfgun_ros.scenario import load_scenario, resolve_scenario_path
 
 
 #: variant: (executor, supervisor.setpoint_ahead, recorder nice)
-VARIANTS = {"shipped": ("events", True, 10), "before": ("single", False, 0), "events_only": ("events", False, 0),
-            "recorder_nice0": ("events", True, 0), "tree": ("events", True, None)}
+#: (None: not passed, the tree's own default)
+VARIANTS = {"shipped": ("events", None, None), "before": ("single", False, 0), "events_only": ("events", False, 0),
+            "recorder_nice0": ("events", None, 0), "tree": ("events", None, None)}
 
 
 def _graph(scn: Path, run: Path, controller: str, variant: str, tree: str = "") -> dict:
@@ -63,7 +67,7 @@ def _graph(scn: Path, run: Path, controller: str, variant: str, tree: str = "") 
     t0 = time.monotonic()
     res = subprocess.run([sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", controller,
                           "--run-dir", str(run), "--no-plot", "--metrics-json", str(run / "m.json"),
-                          "--param", f"supervisor.setpoint_ahead={str(ahead).lower()}",
+                          *(["--param", f"supervisor.setpoint_ahead={str(ahead).lower()}"] if ahead is not None else []),
                           *(["--param", f"mcap_recorder.nice={nice}"] if nice is not None else [])],
                          env=env, capture_output=True, text=True)
     total = time.monotonic() - t0

@@ -6,6 +6,12 @@ EPICS_CA_SERVER_PORT, ...) is read by a fresh libca. Prints JSON on stdout.
     python epics_client.py monitor SECONDS NAME...   every monitor callback (prints READY first)
     python epics_client.py watch SECONDS NAME...  the same, ending early when stdin closes
     python epics_client.py put NAME VALUE         put with completion callback: the CA status
+    python epics_client.py toggle NAME...         connect every PV, then one command per stdin line:
+                                                  'on' subscribes to all (monitors), 'off' clears
+                                                  the subscriptions (channels stay connected);
+                                                  answers each with a line 'ON' / 'OFF'; at EOF
+                                                  prints the number of callbacks (the bench's
+                                                  in-run on/off blocks)
     python epics_client.py stall NAME...          subscribe, then block libca's callback thread
                                                   for good (a stalled client; prints READY)
     python epics_client.py serve                  one JSON request per stdin line ({"op": "get",
@@ -105,6 +111,32 @@ def cmd_stall(names) -> dict:
         time.sleep(1.0)
 
 
+def cmd_toggle(names) -> dict:
+    """Monitors switched on and off from stdin (prints READY once connected, monitors off)."""
+    count = [0]
+    lock = threading.Lock()
+
+    def cb(**_kw):
+        with lock:
+            count[0] += 1
+
+    pvs = [epics.PV(n, form="time", auto_monitor=False, callback=cb) for n in names]
+    for pv in pvs:
+        if not pv.wait_for_connection(timeout=CONNECT_S):
+            raise SystemExit(f"{pv.pvname}: not connected within {CONNECT_S} s")
+    print("READY", flush=True)
+    for line in sys.stdin:
+        cmd = line.strip()
+        if cmd not in ("on", "off"):
+            raise SystemExit(f"toggle: unknown command {cmd!r} (on, off)")
+        for pv in pvs:
+            pv.auto_monitor = cmd == "on"       # create / clear the subscription (pyepics PV)
+        ca.flush_io()
+        print(cmd.upper(), flush=True)
+    with lock:
+        return {"callbacks": count[0]}
+
+
 def cmd_put(name: str, value: str) -> dict:
     chid = ca.create_channel(name, connect=False, auto_cb=False)
     if not ca.connect_channel(chid, timeout=CONNECT_S):
@@ -171,6 +203,8 @@ def main(argv) -> int:
         out = cmd_monitor(float(argv[1]), argv[2:], until_eof=True)
     elif cmd == "stall":
         out = cmd_stall(argv[1:])
+    elif cmd == "toggle":
+        out = cmd_toggle(argv[1:])
     elif cmd == "put":
         out = cmd_put(argv[1], argv[2])
     else:
