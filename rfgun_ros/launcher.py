@@ -103,7 +103,7 @@ class Launcher:
         and execs it (e.g. ``ip netns exec NS``: rfgun_ros.deploy.netns), ``env``: that node's
         environment instead of the launcher's."""
         log_path = self.run_dir / f"{name}.log"
-        f = open(log_path, "wb")
+        f = open(log_path, "ab")   # appended: a restarted node keeps its earlier life in the log
         cmd = [*(prefix or []), sys.executable, "-m", module, "--ros-args", "--params-file", str(self.params_file)]
         for src, dst in (remaps or {}).items():
             cmd += ["-r", f"{src}:={dst}"]

@@ -403,9 +403,11 @@ def test_controller_killed_then_restarted(tmp_path, ros_env):
     # matched it); the PI's first output is that valve exactly, and the first command the plant
     # applies is the closed form u = safe + K_p (e_1 - e_0 + T_s/T_i e_0) when it answered one
     # tick late (lockstep was still paced then), or the safe valve itself
-    m = re.search(r"first tick t = ([0-9.]+) s: starting from valve ([0-9.]+)",
-                  (tmp_path / "pid_controller.log").read_text())
-    k_first, v_first = int(float(m.group(1))), float(m.group(2))
+    # (the log holds both lives of the controller: the restarted one's is the last such line)
+    first = re.findall(r"first tick t = ([0-9.]+) s: starting from valve ([0-9.]+)",
+                       (tmp_path / "pid_controller.log").read_text())
+    assert len(first) == 2, first
+    k_first, v_first = int(float(first[-1][0])), float(first[-1][1])
     assert k_safe < k_first <= k_ok and act[k_first] == safe and abs(v_first - safe) < 1e-5
     cmds = _by_stamp(bag, topics.VALVE_COMMAND, topics.VALVE_JOINT)
     if k_first * 1_000_000_000 in cmds:

@@ -1,8 +1,10 @@
 """The recorder under load loses nothing (issue #14), and a loss is never silent.
 
-Stress: the default scenario (2 h, 7200 ticks; the new settings: a calm 1500-tick one) in lockstep with both cores saturated by two
-spinning processes and the recorder slowed to 0.5 ms per message (``write_delay_s``, a slow
-disk), so it cannot keep up with the graph.
+Stress: a calm 1500-tick scenario in lockstep with both cores saturated by two spinning processes
+and the recorder slowed to 0.5 ms per message (``write_delay_s``, a slow disk), so it cannot keep
+up with the graph. (The old settings' run used the default scenario's 7200 ticks until
+2026-12-21: 63 s; 1500 ticks lose hundreds of messages per topic with them all the same -- 267 of
+1500 on /rfgun/sensors/t_g, 645 on /diagnostics, in 26 s -- and the test only needs one.)
 
 * Old settings (recorder reader KEEP_LAST 1000/100 via ``RFGUN_LEGACY_RECORDER_QOS=1``, no flow
   control ``recorder_window_ticks=0``, recorder at nice 0): messages are lost, and ``rfgun sim`` says so -- one error
@@ -32,8 +34,9 @@ HOG = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end:\
 SLOW_WRITE_S = 0.0005
 
 
-#: the new settings' run: 1500 ticks (of the default scenario's 7200) are enough for the recorder to
-#: fall a flow-control window (100 ticks) behind many times over
+#: both runs: 1500 ticks (of the default scenario's 7200) are enough for the recorder to fall a
+#: flow-control window (100 ticks) behind many times over, and (old settings) its KEEP_LAST 1000
+#: readers to overflow
 SHORT_TICKS = 1500
 
 
@@ -68,7 +71,8 @@ def test_old_settings_lose_messages_and_say_so(tmp_path, ros_env):
     run_dir = tmp_path / "old"
     # (and the recorder at the loop's priority, as before its ``nice`` parameter: at nice 10 against
     # the two spinning processes it only loses more, in a longer run)
-    res = _sim(env, run_dir, "--param", "plant_sim.recorder_window_ticks=0", "--param", "mcap_recorder.nice=0")
+    res = _sim(env, run_dir, "--param", "plant_sim.recorder_window_ticks=0", "--param", "mcap_recorder.nice=0",
+               scenario=str(_short_scenario(tmp_path)))
     assert res.returncode == 1, res.stdout + res.stderr
     published = published_from_stats(_stats_files(run_dir), skip_nodes=["mcap_recorder"])
     recorded = bag_stamps(run_dir / "run.mcap")
