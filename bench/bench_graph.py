@@ -65,11 +65,13 @@ def _graph(scn: Path, run: Path, controller: str, variant: str, tree: str = "") 
     env["RFGUN_EXECUTOR"] = executor
     load = os.getloadavg()[0]
     t0 = time.monotonic()
+    # cwd: the run's own directory, never a source tree (python -m puts the cwd first on sys.path:
+    # from this checkout's root the variant 'tree' ran this checkout's code, not --tree's)
     res = subprocess.run([sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", controller,
                           "--run-dir", str(run), "--no-plot", "--metrics-json", str(run / "m.json"),
                           *(["--param", f"supervisor.setpoint_ahead={str(ahead).lower()}"] if ahead is not None else []),
                           *(["--param", f"mcap_recorder.nice={nice}"] if nice is not None else [])],
-                         env=env, capture_output=True, text=True)
+                         env=env, capture_output=True, text=True, cwd=run.parent)
     total = time.monotonic() - t0
     if res.returncode != 0:
         raise SystemExit(f"rfgun sim failed ({variant}):\n{res.stdout}\n{res.stderr}")
@@ -99,8 +101,15 @@ def main() -> int:
     ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     ap.add_argument("--tree", default="", help="source tree of the variant 'tree' (e.g. a git worktree)")
     a = ap.parse_args()
-    if "tree" in a.variants and not (Path(a.tree) / "rfgun_ros" / "cli.py").is_file():
-        ap.error(f"--tree {a.tree!r}: not a source tree of rfgun_ros (needed by the variant 'tree')")
+    if "tree" in a.variants:
+        if not (Path(a.tree) / "rfgun_ros" / "cli.py").is_file():
+            ap.error(f"--tree {a.tree!r}: not a source tree of rfgun_ros (needed by the variant 'tree')")
+        where = subprocess.run([sys.executable, "-c", "import rfgun_ros; print(rfgun_ros.__file__)"],
+                               env=dict(os.environ, PYTHONPATH=a.tree), cwd=tempfile.gettempdir(),
+                               capture_output=True, text=True).stdout.strip()
+        if not Path(where).resolve().is_relative_to(Path(a.tree).resolve()):
+            ap.error(f"--tree {a.tree!r}: PYTHONPATH={a.tree} imports rfgun_ros from {where!r}, not from that tree")
+        print(f"variant 'tree': rfgun_ros from {where}", file=sys.stderr)
     tmp = Path(tempfile.mkdtemp(prefix="bench_graph_"))
     doc = yaml.safe_load(resolve_scenario_path("default").read_text(encoding="utf-8"))
     doc["duration_s"] = int(a.hours * 3600)
