@@ -37,6 +37,7 @@ from rcl_interfaces.srv import GetParameters, SetParametersAtomically
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import HistoryPolicy, ReliabilityPolicy, qos_profile_parameter_events
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -50,6 +51,12 @@ from rfgun_ros.errors import ConfigError
 from rfgun_ros.nodes.common import ERROR, OK, WARN, Param, ParamNode, nice_value, positive, run
 
 DEFAULT_INTERFACE = "127.0.0.1"
+
+#: the gateway's subscriptions without QoS event handlers (rclpy's defaults add two per
+#: subscription, incompatible QoS and type, to every wait set): the single-threaded executor
+#: rebuilds its wait set in Python at every wake-up, and 34 such waitables made that the
+#: gateway's main cost
+NO_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
 def _port(v) -> str | None:
@@ -183,21 +190,23 @@ class EpicsGateway(ParamNode):
                 qos.history, qos.depth = HistoryPolicy.KEEP_LAST, 1
                 qos.reliability = ReliabilityPolicy.BEST_EFFORT
             sub = self.create_subscription(cls, topic, lambda m, s=specs, t=topic: self._on_msg(t, s, m), qos,
-                                           callback_group=paced if interval > 0 else None)
+                                           callback_group=paced if interval > 0 else None,
+                                           event_callbacks=NO_EVENTS)
             self.pacer.add(sub, interval)
             self.subs[topic] = sub
         wake = self.pacer.wake_period_s()
         if wake is not None:   # puts paused subscriptions back into the wait set
             self.create_timer(wake, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
         if self.diag_pvs or self.alarm_pvs:
-            self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.qos("diagnostics"))
+            self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, topics.qos("diagnostics"),
+                                     event_callbacks=NO_EVENTS)
         self.param_event_ns: dict[str, int] = {}    # parameter -> source time of its last event
         self.stale_param_events = 0
         if self.param_pvs:
             # (with the message info: the writer's source time orders the events, _on_param_event)
             self.message_info = True
             self.create_subscription(ParameterEvent, "/parameter_events", self._on_param_event,
-                                     qos_profile_parameter_events)
+                                     qos_profile_parameter_events, event_callbacks=NO_EVENTS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.param_pvs:
             self.create_timer(1.0, self._read_parameters, clock=steady)
