@@ -28,6 +28,7 @@ Pure module: no rclpy.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -43,6 +44,7 @@ from rfgun_ros.model.parameters import PlantParams
 from rfgun_ros.model.plant import GunPlant
 from rfgun_ros.planning.model import (Estimate, GlideLaw, LandingLaw, LawTuning, Predictor, StateEstimator,
                                       dissipated_W, inversion_law)
+from rfgun_ros.planning.ramp_tracking import RampReference, RampTrackingLaw, RampTuning
 from rfgun_ros.planning.restart import RfRestart
 from rfgun_ros.planning.rig import DEFAULT_MAX_HEATER_STEP, RfStatus
 
@@ -148,6 +150,16 @@ class PlannerConfig:
     edge_cooling_share: float = 0.6     # ... the water's cooling then rises at most at this share of the
                                         # fastest rise of the RF heat the ramp can give (d/dt (R_L/R_sh) f^2 P_0
                                         # = 2 f (R_L/R_sh) P_0 / ramp_s, eqs. (7), (15)): the ramp can follow
+    warm_ramp: bool = True              # warm restart (the gun inside the full-field capture range when the
+                                        # LLRF's field ramp starts): the valve follows the ramp by inverting the
+                                        # model along a planned trajectory (planning/ramp_tracking.py)
+    warm_ramp_tuning: RampTuning = RampTuning()
+    #: the plans (smoothing W s, lead s) the warm restart chooses from by prediction (``_warm_ramp``): W
+    #: trades the valve's slew against the gun's excursion (ramp_tracking.py), the lead the command's hold
+    #: over the tick (half a tick) against the amplitude loop's and the pulses' lags
+    warm_ramp_candidates: tuple = ((4.5, 0.25), (4.5, 0.5), (6.0, 0.25), (6.0, 0.5), (8.0, 0.25), (8.0, 0.5))
+    warm_ramp_tail_s: float = 10.0      # ... the plan runs this long after the ramp's end, then the landing law
+    warm_ramp_hold_s: float = 20.0      # ... its prediction runs on this long (the law holding T_res)
     ready_K: float = 0.005              # start-up: the RF is permitted when the gun is within 5 mK
     ready_ticks: int = 30               # ... for 30 ticks
 
@@ -233,6 +245,9 @@ class RecoveryPlanner:
         self._ride_floor = math.nan
         self._ride_done = False
         self._p_for_tick = math.nan
+        self._track: RampTrackingLaw | None = None     # the warm-restart plan of this restart (or None)
+        self._track_s = 0.0                             # held ramp time of this tick (s)
+        self._track_checked = False                     # the warm condition was decided for this restart
         self.estimator.reset(valve)
         self.info = PlannerInfo()
         self.transitions: list[tuple[float, str, str]] = []
@@ -250,6 +265,7 @@ class RecoveryPlanner:
         self._t_now = m.t_s
         if rf.state == "off":
             self._rf_end_t = math.inf                # the RF-off interval has not ended
+            self._track, self._track_checked = None, False
         elif self._prev_rf_state == "off":
             self._rf_end_t = m.t_s                   # first tick after it: the restart profile runs
         self._prev_rf_state = rf.state
@@ -341,6 +357,10 @@ class RecoveryPlanner:
         f = rf.field_fraction
         p_now = self.params.coupling_ratio * m.p_cav_W if math.isfinite(m.p_cav_W) else \
             dissipated_W(self.plant, est.x[0], self.t_res, f)
+        if cfg.warm_ramp:
+            out = self._warm_ramp(m, rf, est, info, p_now)
+            if out is not None:
+                return out
         # the hot-edge ramp (edge_paced_ramp): while the LLRF ramps the field, heat the gun beyond the hot
         # edge of the partial field's capture range (edge_wait), ride that edge (the field follows the
         # water's cooling, :meth:`_ride`), glide in with the cooling at the full-field RF heat once the
@@ -398,6 +418,128 @@ class RecoveryPlanner:
         elif gliding:
             return GlideLaw(self.law)(est.x, est.t_cw, est.pump, t_in, 1.0, p_now, self.t_res)
         return self.law(est.x, est.t_cw, est.pump, t_in, self._field_ahead(0.0, f), p_now, target)
+
+    def _warm_ramp(self, m, rf: RfStatus, est: Estimate, info: PlannerInfo, p_now: float
+                   ) -> tuple[float, float] | None:
+        """The warm restart (``warm_ramp``; planning/ramp_tracking.py). On the first tick of the LLRF's
+        field ramp, if the gun is inside the full-field capture range (|T_g - T_res| <= 38.5 mK,
+        eqs. (15), (18): the LLRF can then hold every pulse, and the field follows the clock), each
+        plan of ``warm_ramp_candidates`` (smoothing W, lead) is predicted on the model
+        (:meth:`predict_ramp`: the RF state machine pulse by pulse, the valve's slew limit) and the
+        one back inside the band earliest, then with the smallest excursion, is followed with
+        :class:`RampTrackingLaw` until ``warm_ramp_tail_s`` after the ramp's end; then the landing
+        law (default tuning). Returns (valve, heater), or None when the tick is not one of a warm
+        restart's plan (no candidate predicted to hold the ramp: the landing plans as before)."""
+        cfg = self.cfg
+        ramp_s = float(getattr(self.restart, "ramp_s", 0.0) or 0.0)
+        if not self._track_checked:
+            if rf.state != "restarting" or ramp_s <= 0.0:
+                return None
+            self._track_checked = True
+            if abs(est.x[0] - self.t_res) > self._w_full:
+                return None                              # a cold (or hot) restart: the landing plans
+            best, best_key = None, (math.inf, math.inf)
+            s0 = self._ramp_time_s(rf.field_fraction, -math.inf, ramp_s)
+            for w, lead in cfg.warm_ramp_candidates:
+                tune = dataclasses.replace(cfg.warm_ramp_tuning, smoothing_s=w, lead_s=lead)
+                ref = RampReference(self.params, self.t_res, ramp_s, w, tail_s=cfg.warm_ramp_tail_s)
+                law = RampTrackingLaw(self.params, ref, tune)
+                key = self.predict_ramp(est, law, s0, ramp_s)
+                info.predictions += 1
+                log.debug("t = %.0f s: warm restart plan W %.1f s, lead %.2f s: predicted inside after %.0f s, "
+                          "peak %.1f mK", m.t_s, w, lead, key[0], key[1] * 1e3)
+                if key < best_key:
+                    best, best_key = law, key
+            if best is None or not math.isfinite(best_key[0]):
+                log.info("t = %.0f s: warm restart: no plan predicted to hold the ramp; landing law", m.t_s)
+                return None
+            self._track = best
+            self._track_s = -math.inf
+            log.info("t = %.0f s: warm restart: the valve follows the planned ramp (W %.1f s, lead %.2f s): "
+                     "predicted inside the band %.0f s after the ramp's start, peak %.1f mK", m.t_s,
+                     best.tune.smoothing_s, best.tune.lead_s, best_key[0], best_key[1] * 1e3)
+        if self._track is None:
+            return None
+        dev = est.x[0] - self.t_res
+        if abs(dev) > capture_half_width_K(self.params, rf.field_fraction):
+            # the plan's premise is gone (the gun outside the present field's capture range, e.g. a
+            # disturbance the model does not know): the landing plans from here
+            log.info("t = %.0f s: warm restart: the gun left the capture range (%+.1f mK at f = %.2f); "
+                     "landing law", m.t_s, dev * 1e3, rf.field_fraction)
+            self._track = None
+            self.phase = "land" if dev >= 0.0 else "heat"
+            self._selected = False
+            self._cand_t, self._pending = {}, None
+            return None
+        s = self._ramp_time_s(rf.field_fraction, self._track_s, ramp_s)
+        self._track_s = s
+        if s > self._track.ref.end_s:
+            self._track = None
+            self.phase = "land"
+            self._selected = True                        # the default landing tuning holds T_res
+            self.law.integral = 0.0
+            return None
+        self.phase = "track"
+        info.phase = "track"
+        return self._track(est.x, est.t_cw, est.pump, s, p_now, est.heater)
+
+    def _ramp_time_s(self, field: float, s_prev: float, ramp_s: float) -> float:
+        """Held ramp time (s) at the start of this tick's pulses from the LLRF's report (``field``: the
+        field fraction after the tick's last pulse, each held pulse adding period / n / ramp_s); at
+        full field the clock on from ``s_prev``."""
+        n_pulse = max(1, int(round(self.period_s * self.params.rf_repetition_Hz)))
+        s = max(ramp_s * field + self.period_s / n_pulse - self.period_s, 0.0)
+        if field >= 1.0:
+            s = max(s, s_prev + self.period_s)
+        return s
+
+    def predict_ramp(self, est: Estimate, law: RampTrackingLaw, s0: float, ramp_s: float
+                     ) -> tuple[float, float]:
+        """Simulate the warm-restart plan ``law`` from this tick (held ramp time ``s0``, s) to
+        ``hold_ramp_s`` after the plan's end: the RF state machine pulse by pulse (:meth:`_tick_pulses`,
+        eqs. (15), (18); this tick's forward power from the LLRF's report), the commands within the
+        drives' slew limits. Returns (time from now until |T_g - T_res| stays inside 0.8 of the band
+        with the field full, s; largest |T_g - T_res|, K); (inf, inf) if a pulse is predicted unheld
+        (outside the capture range of its field: the ramp would pause, or at full field the interlock
+        count up) or the gun is not inside at the end."""
+        cfg, p = self.cfg, self.params
+        pr = self.predictor
+        pr.start(est)
+        v_app, h_app = est.valve, est.heater
+        field = self._field_now
+        band = 0.8 * cfg.band_K
+        s = s0
+        n = int(math.ceil(law.ref.end_s - s0 + cfg.warm_ramp_hold_s))
+        last_out, peak = -1, 0.0
+        p_loop = 0.0
+        for k in range(max(n, 1)):
+            x = pr.x
+            if k == 0 and math.isfinite(self._p_for_tick):
+                p_tick, f_end, unheld = self._p_for_tick, field, False
+                tp0 = p.detuning_coeff_per_K * (x[0] - self.t_res)
+                p_loop = min(field * field * p.forward_power_W * (1.0 + tp0 * tp0), p.klystron_max_power_W)
+            else:
+                f_start = field
+                p_tick, f_end, unheld, p_loop = self._tick_pulses(field, x[0], p_loop)
+                # a pulse of the ramp not held: the field advanced less than the tick's pulses (less half a pulse)
+                n_pulse = max(1, int(round(self.period_s * p.rf_repetition_Hz)))
+                unheld = unheld or f_end < min(1.0, f_start + (self.period_s - 0.5 * self.period_s / n_pulse) / ramp_s)
+                s = self._ramp_time_s(f_end, s, ramp_s)
+            if unheld:
+                return math.inf, math.inf
+            tp = p.detuning_coeff_per_K * (x[0] - self.t_res)
+            v, h = law(x, est.t_cw, est.pump, s, p.coupling_ratio * p_tick / (1.0 + tp * tp), h_app)
+            v_app = _slew(v, v_app, self.max_valve_step)
+            h_app = _slew(h, h_app, self.max_heater_step)
+            pr.step_power(v_app, h_app, p_tick)
+            field = f_end
+            dev = pr.x[0] - self.t_res
+            peak = max(peak, abs(dev))
+            if abs(dev) > band or field < 1.0:
+                last_out = k
+        if last_out >= n - 1:
+            return math.inf, math.inf
+        return (last_out + 1) * self.period_s, peak
 
     def _ride(self, est: Estimate, t_in: float, f: float, p_now: float) -> tuple[float, float]:
         """The landing from the hot edge while the field ramps (``edge_paced_ramp``).
