@@ -55,7 +55,10 @@ DEFAULT_INTERFACE = "127.0.0.1"
 #: the gateway's subscriptions without QoS event handlers (rclpy's defaults add two per
 #: subscription, incompatible QoS and type, to every wait set): the single-threaded executor
 #: rebuilds its wait set in Python at every wake-up, and 34 such waitables made that the
-#: gateway's main cost
+#: gateway's main cost (74 % of a core in a real-time graph at 20x, 9 % without them:
+#: docs/control_system.md). Lost: rclpy's warning on an incompatible QoS -- the paced readers
+#: are best-effort and volatile, which every writer matches; a PV whose source never matches
+#: goes INVALID/TIMEOUT after its stale_s
 NO_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
