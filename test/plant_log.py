@@ -16,6 +16,11 @@ def resent_ticks(run_dir: Path) -> set[int]:
     return {topics.seconds_to_ns(float(t)) for t in _RESENT.findall(text)}
 
 
+def resend_count(run_dir: Path) -> int:
+    """How many times plant_sim re-sent a tick (each re-send publishes the tick's messages again)."""
+    return len(_RESENT.findall((Path(run_dir) / "plant_sim.log").read_text(errors="replace")))
+
+
 def drop_resent_repeats(stamps: list[int], resent: set[int]) -> list[int]:
     """``stamps`` (ns, in arrival order) with the second copy of a re-sent tick removed: a tick the
     plant re-sent is published twice, back to back; any other repeat is kept (and fails a check

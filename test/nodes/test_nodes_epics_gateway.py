@@ -38,7 +38,7 @@ from rfgun_ros.bridge.signal_map import load_signal_map
 from rfgun_ros.launcher import Launcher, write_params
 from rfgun_ros.resources import config_path
 
-from plant_log import drop_resent_repeats, resent_ticks   # (test/plant_log.py)
+from plant_log import drop_resent_repeats, resend_count, resent_ticks   # (test/plant_log.py)
 
 pytestmark = pytest.mark.integration
 
@@ -481,7 +481,9 @@ def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
     assert mine == [(who, "setpoint_degC", True), (who, "setpoint_degC", False)]
     # ---- the gateway counted what it posted ---------------------------------------------------------
     st = json.loads(stats.read_text())
-    assert st["messages"][topics.SENSOR_TOPICS["t_g"]] == DURATION_S
+    # every tick taken once, a re-sent one once more (if its first copy reached the gateway: the
+    # re-send is for a reader that missed it); a repeated value is not posted again
+    assert DURATION_S <= st["messages"][topics.SENSOR_TOPICS["t_g"]] <= DURATION_S + resend_count(tmp_path)
     assert st["filters"]["RFGUN:TICK:TIME"]["posted"] == DURATION_S
 
 
