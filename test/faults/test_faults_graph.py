@@ -29,6 +29,8 @@ from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP, PlantRunner
 from rfgun_ros.scenario import load_scenario
 from rfgun_ros.sim_cli import RECORDER_WINDOW_TICKS
 
+from graph_probe import GraphProbe   # (test/graph_probe.py)
+
 pytestmark = pytest.mark.integration
 
 WALL_LIMIT_S = 90.0
@@ -47,23 +49,18 @@ def _scenario(tmp_path: Path, duration_s: int, name: str, noise=0.001, seed=11,
     return p
 
 
-class Probe:
+class Probe(GraphProbe):
     """The test's own rclpy node in the graph's domain: fake controller / intruder / watcher."""
 
+    WAIT_STEP_S = 0.05
+
     def __init__(self, ros_env, name="fault_probe"):
-        import rclpy
+        super().__init__(ros_env, name)
         from sensor_msgs.msg import JointState
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
-        self.node = rclpy.create_node(name, context=self.ctx)
         self.JointState = JointState
         self.ticks: list[tuple[int, float]] = []   # (stamp ns, applied valve) seen on /rfgun/actuators
         self.node.create_subscription(JointState, topics.ACTUATORS, self._on_act, topics.topic_qos(topics.ACTUATORS))
         self.on_tick = None
-        from rclpy.executors import SingleThreadedExecutor
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
 
     def _on_act(self, msg) -> None:
         t_ns = topics.stamp_to_ns(msg.header.stamp)
@@ -72,34 +69,6 @@ class Probe:
         self.ticks.append((t_ns, topics.joint_value(msg, topics.VALVE_JOINT)))
         if self.on_tick:
             self.on_tick(t_ns)
-
-    def spin(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while True:
-            self.ex.spin_once(timeout_sec=min(0.02, max(0.0, end - time.monotonic())))
-            if time.monotonic() >= end:
-                return
-
-    def subscribers(self, topic: str) -> set[str]:
-        return {i.node_name for i in self.node.get_subscriptions_info_by_topic(topic)}
-
-    def wait_for(self, cond, timeout_s: float, what: str) -> None:
-        end = time.monotonic() + timeout_s
-        while not cond():
-            assert time.monotonic() < end, f"timed out waiting for {what}"
-            self.spin(0.05)
-
-    def start_plant(self) -> None:
-        from std_srvs.srv import Trigger
-        cli = self.node.create_client(Trigger, "/plant_sim/start")
-        assert cli.wait_for_service(timeout_sec=20.0)
-        fut = cli.call_async(Trigger.Request())
-        self.wait_for(fut.done, 10.0, "/plant_sim/start")
-
-    def close(self) -> None:
-        self.ex.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.ctx)
 
 
 CONTROLLER_FAULT_PARAMS = {"frozen_ticks": 10, "sensor_wait_s": 0.1, "sensor_warn_s": 3.0, "sensor_error_s": 20.0,
@@ -154,14 +123,7 @@ def _wait_recorder_ready(probe: Probe, controller: str | None) -> None:
 
 
 def _finish(la: Launcher, probe: Probe, timeout_s=WALL_LIMIT_S) -> None:
-    plant = next(p for p in la.procs if p.name == "plant_sim")
-    end = time.monotonic() + timeout_s
-    while plant.proc.poll() is None:
-        assert time.monotonic() < end, "plant did not finish in time:\n" + la.tail(plant)
-        probe.spin(0.05)
-    assert plant.proc.returncode == 0, la.tail(plant)
-    la.stop([p.name for p in la.procs if p.name != "mcap_recorder"])
-    la.stop(["mcap_recorder"])
+    probe.finish(la, timeout_s)
 
 
 def _run_to_end(la: Launcher, ros_env, controller: str | None) -> None:

@@ -32,6 +32,8 @@ from rfgun_ros.planning.rig import recovery_time_s
 from rfgun_ros.scenario import load_scenario
 from rfgun_ros.supervision.operating import run_graph_twin
 
+from graph_probe import GraphProbe   # (test/graph_probe.py)
+
 pytestmark = pytest.mark.integration
 
 WALL_LIMIT_S = 240.0   # a bound on waiting (a hung graph), not a performance figure
@@ -67,69 +69,26 @@ def _params(tmp_path: Path, scn: Path, plant_extra=None, supervisor_extra=None, 
     }
 
 
-class Watch:
+class Watch(GraphProbe):
     """The test's node: tick watch, graph discovery, the plant's start service."""
 
     def __init__(self, ros_env):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
+        super().__init__(ros_env, "recovery_probe")
         from rosgraph_msgs.msg import Clock
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
-        self.node = rclpy.create_node("recovery_probe", context=self.ctx)
         self.t_ns = -1
         self.node.create_subscription(Clock, topics.CLOCK, self._on_clock, topics.topic_qos(topics.CLOCK))
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
 
     def _on_clock(self, msg) -> None:
         self.t_ns = max(self.t_ns, topics.stamp_to_ns(msg.clock))
 
-    def spin(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.01)
-
-    def wait_for(self, cond, timeout_s: float, what: str) -> None:
-        end = time.monotonic() + timeout_s
-        while not cond():
-            assert time.monotonic() < end, f"timed out waiting for {what}"
-            self.spin(0.02)
-
     def ready(self) -> None:
-        def subs(t):
-            return {i.node_name for i in self.node.get_subscriptions_info_by_topic(t)}
+        subs = self.subscribers
 
         def ok():
             return all(set(t.subscribers) <= subs(t.name) for t in topics.TOPICS
                        if t.name != topics.SHADOW_VALVE_COMMAND)
         self.wait_for(ok, 60.0, "graph discovery")
 
-    def start_plant(self) -> None:
-        from std_srvs.srv import Trigger
-        cli = self.node.create_client(Trigger, "/plant_sim/start")
-        assert cli.wait_for_service(timeout_sec=20.0)
-        fut = cli.call_async(Trigger.Request())
-        self.wait_for(fut.done, 20.0, "/plant_sim/start")
-
-    def set(self, node: str, **values):
-        """One atomic set_parameters call on ``node``; returns the SetParametersResult."""
-        from rcl_interfaces.srv import SetParametersAtomically
-        from rclpy.parameter import Parameter
-        cli = self.node.create_client(SetParametersAtomically, f"/{node}/set_parameters_atomically")
-        assert cli.wait_for_service(timeout_sec=20.0), node
-        req = SetParametersAtomically.Request()
-        req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        fut = cli.call_async(req)
-        self.wait_for(fut.done, 20.0, f"set_parameters on {node}")
-        self.node.destroy_client(cli)
-        return fut.result().result
-
-    def close(self) -> None:
-        self.ex.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.ctx)
 
 
 @pytest.fixture
@@ -155,13 +114,7 @@ def _start(tmp_path, ros_env, params: dict) -> Launcher:
 
 
 def _finish(la: Launcher, watch: Watch) -> None:
-    plant = next(p for p in la.procs if p.name == "plant_sim")
-    end = time.monotonic() + WALL_LIMIT_S
-    while plant.proc.poll() is None:
-        assert time.monotonic() < end, "plant did not finish in time:\n" + la.tail(plant)
-        watch.spin(0.05)
-    assert plant.proc.returncode == 0, la.tail(plant)
-    la.stop_recorder_last()
+    watch.finish(la, WALL_LIMIT_S)
 
 
 def _series(bag: Path) -> dict:

@@ -24,6 +24,7 @@ from rfgun_ros.launcher import Launcher, recorder_links, write_params
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP
 
 from plant_log import resent_ticks   # (test/plant_log.py)
+from graph_probe import GraphProbe   # (test/graph_probe.py)
 
 pytestmark = pytest.mark.integration
 
@@ -66,25 +67,18 @@ def _graph(tmp_path, ros_env, scn: Path, mode: str, supervisor_extra=None, plant
     return la, bag
 
 
-class Operator:
+class Operator(GraphProbe):
     """The test's node: parameter requests to /supervisor (and the controllers), tick watch."""
 
     def __init__(self, ros_env):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
+        super().__init__(ros_env, "operator_probe")
+        from diagnostic_msgs.msg import DiagnosticArray
         from rosgraph_msgs.msg import Clock
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
-        self.node = rclpy.create_node("operator_probe", context=self.ctx)
         self.t_ns = -1
         self.node.create_subscription(Clock, topics.CLOCK, self._on_clock, topics.topic_qos(topics.CLOCK))
-        from diagnostic_msgs.msg import DiagnosticArray
         self.status: dict[str, str] = {}     # the supervisor's latest rfgun/supervisor values
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag,
                                       topics.topic_qos(topics.DIAGNOSTICS))
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
 
     def _on_clock(self, msg) -> None:
         self.t_ns = max(self.t_ns, topics.stamp_to_ns(msg.clock))
@@ -94,36 +88,9 @@ class Operator:
             if st.name == "rfgun/supervisor":
                 self.status = {kv.key: kv.value for kv in st.values}
 
-    def spin(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.ex.spin_once(timeout_sec=0.01)
-
-    def wait_for(self, cond, timeout_s: float, what: str) -> None:
-        end = time.monotonic() + timeout_s
-        while not cond():
-            assert time.monotonic() < end, f"timed out waiting for {what}"
-            self.spin(0.02)
-
-    def set(self, node: str, who: str | None = None, **values):
-        """One atomic set_parameters call on ``node``; returns the SetParametersResult."""
-        from rcl_interfaces.srv import SetParametersAtomically
-        from rclpy.parameter import Parameter
-        cli = self.node.create_client(SetParametersAtomically, f"/{node}/set_parameters_atomically")
-        assert cli.wait_for_service(timeout_sec=20.0), node
-        req = SetParametersAtomically.Request()
-        if who is not None:
-            values = {**values, "requested_by": who}
-        req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        fut = cli.call_async(req)
-        self.wait_for(fut.done, 20.0, f"set_parameters on {node}")
-        self.node.destroy_client(cli)
-        return fut.result().result
-
     def ready(self, la) -> None:
         """Tick 0 only once every node subscribes to what it needs (recorder: every topic)."""
-        def subs(t):
-            return {i.node_name for i in self.node.get_subscriptions_info_by_topic(t)}
+        subs = self.subscribers
         need = {t.name for t in topics.TOPICS if t.name != topics.SHADOW_VALVE_COMMAND}
 
         def ok():
@@ -135,27 +102,8 @@ class Operator:
             return True
         self.wait_for(ok, 40.0, "graph discovery")
 
-    def start_plant(self) -> None:
-        from std_srvs.srv import Trigger
-        cli = self.node.create_client(Trigger, "/plant_sim/start")
-        assert cli.wait_for_service(timeout_sec=20.0)
-        fut = cli.call_async(Trigger.Request())
-        self.wait_for(fut.done, 10.0, "/plant_sim/start")
-
     def finish(self, la) -> None:
-        plant = next(p for p in la.procs if p.name == "plant_sim")
-        end = time.monotonic() + WALL_LIMIT_S
-        while plant.proc.poll() is None:
-            assert time.monotonic() < end, "plant did not finish in time:\n" + la.tail(plant)
-            self.spin(0.05)
-        assert plant.proc.returncode == 0, la.tail(plant)
-        la.stop([p.name for p in la.procs if p.name != "mcap_recorder"])
-        la.stop(["mcap_recorder"])
-
-    def close(self) -> None:
-        self.ex.shutdown()
-        self.node.destroy_node()
-        self.rclpy.shutdown(context=self.ctx)
+        super().finish(la, WALL_LIMIT_S)
 
 
 def _by_stamp(bag: Path, topic: str, field: str | None = None) -> dict[int, float]:
