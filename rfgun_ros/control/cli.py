@@ -28,7 +28,7 @@ def _recovery_results(args) -> int:
     def progress(msg: str) -> None:
         print(f"  [{time.perf_counter() - t0:6.0f} s] {msg}", file=sys.stderr, flush=True)
 
-    rows = run_recovery_table(names, progress=progress)
+    rows = run_recovery_table(names, progress=progress, edge_ramp=args.edge_ramp)
     table = recovery_markdown(rows)
     print(table)
     if not args.no_write:
@@ -91,6 +91,8 @@ def register(subparsers) -> None:
                         "resonance tracker), set point steps, with the supervisor (recovery planner) against "
                         "the computed minimum; replaces only that section of the output file (about 1 h)")
     p.add_argument("--no-write", action="store_true", help="with --recovery: print the table only")
+    p.add_argument("--edge-ramp", action="store_true",
+                   help="with --recovery: the planner with the hot-edge ramp (docs/recovery.md, \"Robustness\")")
     p.set_defaults(func=_results)
     e = subparsers.add_parser("export-model", help="export the MPC's discrete model and tuning to an .npz")
     e.add_argument("-o", "--output", required=True, help="output file FILE.npz")

@@ -92,12 +92,22 @@ class SupervisedController:
         return out
 
 
-def make_supervised(scenario: Scenario, *, tracker: bool = False) -> SupervisedController:
+def make_supervised(scenario: Scenario, *, tracker: bool = False, edge_ramp: bool = False) -> SupervisedController:
     """The supervisor for ``scenario``: planner on the controllers' model parameters, the restart
-    profile of the scenario's RF interlock (ramp from the start of ``restarting``)."""
+    profile of the scenario's RF interlock (ramp from the start of ``restarting``, ``ramp_s`` in s).
+    ``edge_ramp``: the hot-edge ramp (docs/recovery.md "Robustness";
+    :func:`rfgun_ros.supervision.operating.edge_ramp_config` with the interlock's pausing ramp, as
+    ``make_planner(edge_ramp=True)`` of the graph)."""
+    from rfgun_ros.planning.restart import PausingRamp
     params = scenario.model_params()
-    ramp = RampRestart(0.0, scenario.rf_interlock.ramp_s)
-    pl = RecoveryPlanner(params, restart=ramp, period_s=scenario.control_period_s)
+    config = None
+    if edge_ramp:
+        from rfgun_ros.supervision.operating import edge_ramp_config
+        config = edge_ramp_config()
+        ramp = PausingRamp(scenario.rf_interlock.ramp_s)
+    else:
+        ramp = RampRestart(0.0, scenario.rf_interlock.ramp_s)
+    pl = RecoveryPlanner(params, restart=ramp, period_s=scenario.control_period_s, config=config)
     tr = ResonanceTracker(scenario.inputs_at(0.0).setpoint_degC) if tracker else None
     return SupervisedController(pl, tracker=tr, period_s=scenario.control_period_s)
 
@@ -113,8 +123,10 @@ class SupervisedRun:
     tracker: bool = False
 
 
-def run_supervised(scenario: Scenario, *, tracker: bool = False, progress=None) -> SupervisedRun:
-    ctl = make_supervised(scenario, tracker=tracker)
+def run_supervised(scenario: Scenario, *, tracker: bool = False, progress=None,
+                   edge_ramp: bool = False) -> SupervisedRun:
+    """Run ``scenario`` in process with :func:`make_supervised` (``tracker``, ``edge_ramp``)."""
+    ctl = make_supervised(scenario, tracker=tracker, edge_ramp=edge_ramp)
     holder = {}
 
     def before(k, plant, llrf):
@@ -207,8 +219,9 @@ def scenario_row(run: SupervisedRun, limit=None) -> dict:
                 rms_mK=float(np.sqrt(np.mean(err[after] ** 2)) * 1e3))
 
 
-def run_recovery_table(names=RECOVERY_SCENARIOS, *, progress=None) -> list[dict]:
-    """Run each (scenario, tracker) of ``names`` with the supervisor, compute its minimum; rows."""
+def run_recovery_table(names=RECOVERY_SCENARIOS, *, progress=None, edge_ramp: bool = False) -> list[dict]:
+    """Run each (scenario, tracker) of ``names`` with the supervisor (``edge_ramp``: the hot-edge
+    ramp, :func:`make_supervised`), compute its minimum; rows."""
     from rfgun_ros.scenario import load_scenario
     rows = []
     limits: dict[str, object] = {}
@@ -217,7 +230,7 @@ def run_recovery_table(names=RECOVERY_SCENARIOS, *, progress=None) -> list[dict]
         if progress:
             progress(f"{sc.name}{' + tracker' if trk else ''}: closed loop ({sc.duration_s / 3600:.1f} h) ...")
         step = max(1, int(3600 / sc.control_period_s))
-        run = run_supervised(sc, tracker=trk, progress=(lambda k, n: progress(f"  {sc.name}: {k}/{n} ticks")
+        run = run_supervised(sc, tracker=trk, edge_ramp=edge_ramp, progress=(lambda k, n: progress(f"  {sc.name}: {k}/{n} ticks")
                                                         if progress and k % step < 600 and k > 1 else None))
         if sc.name not in limits:
             case = _case_of(sc)

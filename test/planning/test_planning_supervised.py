@@ -82,3 +82,20 @@ def test_with_the_tracker_the_planner_resonance_follows_the_tracker_set_point():
     assert ctl.planner.t_res == ctl.tracker.setpoint_degC
     assert ctl.planner.t_res == pytest.approx(61.38, abs=1e-5)
     assert ctl.setpoints[-1] == ctl.tracker.setpoint_degC
+
+
+def test_results_planner_edge_ramp_is_opt_in():
+    """``make_supervised(edge_ramp=True)`` (``rfgun results --recovery --edge-ramp``): the interlock's
+    pausing ramp and the hot-edge configuration of the graph's ``make_planner(edge_ramp=True)``; the
+    default is the clock profile and the default planner configuration."""
+    from rfgun_ros.planning.planner import PlannerConfig
+    from rfgun_ros.planning.restart import PausingRamp, RampRestart
+    from rfgun_ros.planning.supervised import make_supervised
+    from rfgun_ros.supervision.operating import edge_ramp_config
+    sc = scenario_from_mapping({"name": "s", "duration_s": 10, "sensor_noise_std_K": 0.0}, where="test")
+    on = make_supervised(sc, edge_ramp=True).planner
+    assert isinstance(on.restart, PausingRamp) and on.restart.ramp_s == sc.rf_interlock.ramp_s
+    assert on.cfg == edge_ramp_config()
+    off = make_supervised(sc).planner
+    assert isinstance(off.restart, RampRestart) and not isinstance(off.restart, PausingRamp)
+    assert off.cfg == PlannerConfig()
