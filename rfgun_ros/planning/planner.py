@@ -150,6 +150,9 @@ class PlannerConfig:
     edge_cooling_share: float = 0.6     # ... the water's cooling then rises at most at this share of the
                                         # fastest rise of the RF heat the ramp can give (d/dt (R_L/R_sh) f^2 P_0
                                         # = 2 f (R_L/R_sh) P_0 / ramp_s, eqs. (7), (15)): the ramp can follow
+    glide_state_sigma_K: float = 0.0   # with edge_paced_ramp: the glide starts only if its prediction lands also
+                                        # from T_g -+ this (the sensor's noise sigma; on the hot edge the field the
+                                        # ramp reaches is set by T_g, and 1 mK there is ~35 mK at full field)
     warm_ramp: bool = True              # warm restart (the gun inside the full-field capture range when the
                                         # LLRF's field ramp starts): the valve follows the ramp by inverting the
                                         # model along a planned trajectory (planning/ramp_tracking.py)
@@ -244,7 +247,7 @@ class RecoveryPlanner:
         self._edge_reached = False
         self._ride_floor = math.nan
         self._ride_done = False
-        self._p_for_tick = math.nan
+        self._p_for_tick = self._p_cav_tick = math.nan
         self._track: RampTrackingLaw | None = None     # the warm-restart plan of this restart (or None)
         self._track_s = 0.0                             # held ramp time of this tick (s)
         self._track_checked = False                     # the warm condition was decided for this restart
@@ -273,8 +276,9 @@ class RecoveryPlanner:
         if math.isfinite(m.p_cav_W):    # this tick's forward power from the LLRF's cavity power (eq. (19))
             tp = self.params.detuning_coeff_per_K * (m.t_g - self.t_res)
             self._p_for_tick = m.p_cav_W * (1.0 + tp * tp)
+            self._p_cav_tick = m.p_cav_W
         else:
-            self._p_for_tick = math.nan
+            self._p_for_tick = self._p_cav_tick = math.nan
         t_g = est.x[0]
         dev = t_g - self.t_res
         # hand-over: inside the band long enough and the valve back near the operating point's (the
@@ -377,6 +381,15 @@ class RecoveryPlanner:
             info.predictions = 1
             glide = GlideLaw(self._make_law(cfg.land.tau_g_s, cfg.land.tau_1_s, cfg.land_floor_offset_K))
             ok = math.isfinite(self.predict_landing(est, f, glide))
+            sig = cfg.glide_state_sigma_K
+            for d in ((-sig, sig) if ok and sig > 0.0 else ()):
+                x = list(est.x)
+                x[0] += d
+                info.predictions += 1
+                ok = math.isfinite(self.predict_landing(dataclasses.replace(est, x=tuple(x)), f, GlideLaw(
+                    self._make_law(cfg.land.tau_g_s, cfg.land.tau_1_s, cfg.land_floor_offset_K))))
+                if not ok:
+                    break
             if ok:
                 self._ride_done = True
                 log.info("t = %.0f s: hot-edge ride: glide predicted to land at f = %.2f", m.t_s, f)
@@ -624,8 +637,10 @@ class RecoveryPlanner:
                 # the RF state machine pulse by pulse: this tick's pulses have run (the LLRF's report:
                 # its forward power and the field after them); later ticks' pulses from the predicted T_g
                 if k == 0 and math.isfinite(self._p_for_tick):
-                    p_tick, f_end, unheld = self._p_for_tick, field, False
+                    # the tick's RF heat is the LLRF's report (R_L/R_sh) P_cav (eq. (19)): its forward power
+                    # at the predictor's T_g, which divides it by 1 + tan^2 psi(T_g) again
                     tp0 = self.params.detuning_coeff_per_K * (x[0] - self.t_res)
+                    p_tick, f_end, unheld = self._p_cav_tick * (1.0 + tp0 * tp0), field, False
                     p_loop = min(field * field * self.params.forward_power_W * (1.0 + tp0 * tp0),
                                  self.params.klystron_max_power_W)     # ~ the loop's power at the last pulse
                 else:

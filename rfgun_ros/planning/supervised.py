@@ -103,7 +103,7 @@ def make_supervised(scenario: Scenario, *, tracker: bool = False, edge_ramp: boo
     config = None
     if edge_ramp:
         from rfgun_ros.supervision.operating import edge_ramp_config
-        config = edge_ramp_config()
+        config = edge_ramp_config(sigma_K=scenario.sensor_noise_std_K)
         ramp = PausingRamp(scenario.rf_interlock.ramp_s)
     else:
         ramp = RampRestart(0.0, scenario.rf_interlock.ramp_s)

@@ -155,18 +155,20 @@ class GraphTwin:
         return out
 
 
-def edge_ramp_config(base=None):
+def edge_ramp_config(base=None, sigma_K: float = 0.0):
     """The planner configuration of the hot-edge ramp (docs/recovery.md "Robustness"): during the
     LLRF's field ramp heat the gun beyond the hot edge of the partial field's capture range, ride
     that edge (the field follows the water's cooling), and glide in with the cooling fixed at the
     full-field RF heat once the prediction -- the RF state machine pulse by pulse, a margin of one
     missed pulse's cooling to the cold edge, CAPTURE_MARGIN_K to the edge at full field -- lands.
-    Use with ``make_planner(..., pausing_ramp=True)``. ``base``: a PlannerConfig to start from."""
+    Use with ``make_planner(..., pausing_ramp=True)``. ``base``: a PlannerConfig to start from;
+    ``sigma_K``: the T_g sensor's noise sigma (K): the glide starts only if it lands from T_g -+ sigma."""
     import dataclasses
 
     from rfgun_ros.planning.planner import PlannerConfig
     return dataclasses.replace(base or PlannerConfig(), edge_paced_ramp=True, ramp_pulse_level=True,
-                               predicted_cold_margin_pulses=1.0, predicted_trip_margin_K=CAPTURE_MARGIN_K)
+                               predicted_cold_margin_pulses=1.0, predicted_trip_margin_K=CAPTURE_MARGIN_K,
+                               glide_state_sigma_K=float(sigma_K))
 
 
 def make_planner(scenario, params=None, *, run_mpc: bool = True, pausing_ramp: bool = False,
@@ -182,7 +184,7 @@ def make_planner(scenario, params=None, *, run_mpc: bool = True, pausing_ramp: b
     docs/recovery.md "Robustness")."""
     from rfgun_ros.planning.restart import PausingRamp, RampRestart
     if edge_ramp:
-        config = edge_ramp_config(config)
+        config = edge_ramp_config(config, sigma_K=scenario.sensor_noise_std_K)
         pausing_ramp = True
     p = params or scenario.model_params()
     ramp_s = scenario.rf_interlock.ramp_s

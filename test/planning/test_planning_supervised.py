@@ -99,3 +99,19 @@ def test_results_planner_edge_ramp_is_opt_in():
     off = make_supervised(sc).planner
     assert isinstance(off.restart, RampRestart) and not isinstance(off.restart, PausingRamp)
     assert off.cfg == PlannerConfig()
+
+
+def test_edge_ramp_glide_start_is_robust_to_the_sensor_noise():
+    """docs/recovery.md "Why the results path tripped": on the hot edge the field the ramp reaches is
+    the capture edge of T_g, so the glide's outcome amplifies the T_g sensor's noise ~30 times; the
+    glide starts only if its prediction lands also from T_g -+ the noise sigma. trip_1s through the
+    results path with the edge ramp started the glide on a measurement 1.07 mK below the true gun
+    and tripped the RF a second time (recovery 940 s); with the check: no second trip, ratio <= 1.25."""
+    from rfgun_ros.planning.supervised import make_supervised
+    from rfgun_ros.scenario import load_scenario
+    sc = load_scenario("trip_1s")
+    assert make_supervised(sc, edge_ramp=True).planner.cfg.glide_state_sigma_K == sc.sensor_noise_std_K > 0.0
+    run = run_supervised(sc, edge_ramp=True)
+    assert run.trips == 1          # the scenario's own trip only
+    code = np.asarray(run.log.rf_state_code)
+    assert code[-1] == 1
