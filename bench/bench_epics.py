@@ -300,7 +300,6 @@ def tick_run(tmp: Path, env: dict, port: int, ticks: int, clients: int, gateway:
     llrf_emulator + mpc_controller from the plant's start to its end (start-up excluded) -- what
     the loop itself spends, which CA clients cannot change unless they slow the loop's
     messaging; the wall figure also carries the CPU contention of every process on the host."""
-    from rfgun_ros.bridge.signal_map import load_signal_map
     scn = scenario(tmp, ticks)
     pf = tmp / f"ticks_{tag}.yaml"
     pf.write_text(yaml.safe_dump({
@@ -316,7 +315,7 @@ def tick_run(tmp: Path, env: dict, port: int, ticks: int, clients: int, gateway:
     run_dir.mkdir()
     procs = Procs(env, run_dir)
     probe = Probe(int(env["ROS_DOMAIN_ID"]))
-    names = [p.name for p in load_signal_map(pv_file or None).pvs]
+    names = pv_names(pv_file)
     gw = []        # the gateway
     extra = []     # the CA clients
     try:
@@ -372,7 +371,6 @@ def block_run(tmp: Path, env: dict, port: int, ticks: int, clients: int, block_s
     instead of lockstep; the figure of a block is then the median tick latency, from the plant's
     T_g publish to the arrival of the valve command answering that tick (the loop's whole
     critical path: sensors out, LLRF, MPC, command back)."""
-    from rfgun_ros.bridge.signal_map import load_signal_map
     scn = scenario(tmp, ticks)
     pf = tmp / "blocks.yaml"
     timing = {"mode": "realtime", "rate_factor": float(realtime_rate)} if realtime_rate > 0 else {}
@@ -389,7 +387,7 @@ def block_run(tmp: Path, env: dict, port: int, ticks: int, clients: int, block_s
     run_dir.mkdir()
     procs = Procs(dict(env, BENCH_PUB_TIMES=str(pub_file), BENCH_CMD_TIMES=str(cmd_file)), run_dir)
     probe = Probe(int(env["ROS_DOMAIN_ID"]))
-    names = [p.name for p in load_signal_map(pv_file or None).pvs]
+    names = pv_names(pv_file)
     switches = []      # (state, wall s when every client acknowledged, CPU s so far per group)
     try:
         gw = procs.start("epics_gateway", node("rfgun_ros.nodes.epics_gateway") + ros_args(pf))

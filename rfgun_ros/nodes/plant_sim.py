@@ -619,15 +619,27 @@ class PlantSim(ParamNode):
                  if req]
         return self.ans.missing(names)
 
+    def _foreign(self, actuator: str, sender: str, allowed: str) -> None:
+        """A command for ``actuator`` (valve, heater) from ``sender``, not the configured commander
+        ``allowed``: counted, never applied; the first one is logged and an event."""
+        key = f"foreign_{actuator}_command"
+        self.counts[key] += 1
+        if self.counts[key] == 1:
+            self.get_logger().error(f"{actuator} command from '{sender}' ignored: only '{allowed}' is applied")
+            self._event(key, sender)
+
+    def _count_outcome(self, actuator: str, outcome: str, v) -> None:
+        """Count and report a rejected (non-finite: held, the last valid command stays applied) or
+        clamped (to [0, 1]) command for ``actuator``."""
+        if outcome in ("rejected", "clamped"):
+            self.counts[f"{outcome}_{actuator}_command"] += 1
+            self._event(f"{outcome}_{actuator}_command", repr(v))
+
     def _on_valve(self, msg: JointState) -> None:
         if self.controller and msg.header.frame_id not in self.commanders:
-            self.counts["foreign_valve_command"] += 1   # not the configured controller's: never applied
             if msg.header.frame_id not in self.intruders:
                 self._check_intruders(claimed=msg.header.frame_id)
-            if self.counts["foreign_valve_command"] == 1:
-                self.get_logger().error(f"valve command from '{msg.header.frame_id}' ignored: only "
-                                        f"'{self.controller}' is applied")
-                self._event("foreign_valve_command", msg.header.frame_id)
+            self._foreign("valve", msg.header.frame_id, self.controller)   # never applied
             return
         # an answer to another tick (late duplicate: tied by stamp), a malformed one or a repeated
         # answer to this tick (the first one counts) is ignored
@@ -652,10 +664,7 @@ class PlantSim(ParamNode):
             outcome = self.ans.offer(VALVE, topics.stamp_to_ns(msg.header.stamp), v)
         if outcome == "ignored":
             return
-        if outcome in ("rejected", "clamped"):
-            # rejected: held, the last valid command stays applied; clamped to [0, 1]
-            self.counts[f"{outcome}_valve_command"] += 1
-            self._event(f"{outcome}_valve_command", repr(v))
+        self._count_outcome("valve", outcome, v)
         self._set_lost("valve_command", False, "answer received")
         self._try_advance()
 
@@ -681,19 +690,13 @@ class PlantSim(ParamNode):
         """A heater command: like the valve's (tied by stamp, non-finite rejected, clamped to
         [0, 1]; the slew limit is the runner's), only from ``heater_commander``."""
         if msg.header.frame_id != self.heater_commander or not self.heater_commander:
-            self.counts["foreign_heater_command"] += 1     # never applied
-            if self.counts["foreign_heater_command"] == 1:
-                self.get_logger().error(f"heater command from '{msg.header.frame_id}' ignored: only "
-                                        f"'{self.heater_commander or '(no heater_commander)'}' is applied")
-                self._event("foreign_heater_command", msg.header.frame_id)
+            self._foreign("heater", msg.header.frame_id, self.heater_commander or "(no heater_commander)")
             return
         v = topics.joint_value(msg, topics.HEATER_JOINT)
         outcome = self.ans.offer(HEATER, topics.stamp_to_ns(msg.header.stamp), v)
         if outcome == "ignored":
             return
-        if outcome in ("rejected", "clamped"):
-            self.counts[f"{outcome}_heater_command"] += 1
-            self._event(f"{outcome}_heater_command", repr(v))
+        self._count_outcome("heater", outcome, v)
         if outcome in ("ok", "clamped"):
             self.last_heater_cmd = self.ans.value[HEATER]
         self._set_lost(HEATER, False, "answer received")
