@@ -85,6 +85,9 @@ def test_a_node_that_stops_on_sigint_is_not_reported(tmp_path, ros_env, monkeypa
 
 WATCHER = """
 import os, signal, threading, traceback
+# as under an interactive shell (a background job of a non-interactive shell starts with SIGINT
+# ignored, and Python then leaves it ignored)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from rfgun_ros.launcher import GraphWatcher
 w = GraphWatcher()
 threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()

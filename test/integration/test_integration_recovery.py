@@ -235,9 +235,11 @@ def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
         watch.wait_for(lambda: watch.t_ns >= 50 * S, 120.0, "tick 50")
         llrf = next(p for p in la.procs if p.name == "llrf_emulator")
         llrf.stopped = True
+        # the plant is at least at the tick the watch last saw (the watch's clock can lag the
+        # lockstep graph by several ticks on a loaded host: 55 seen, 62 in the plant, once in CI)
+        killed_at = watch.t_ns // S
         llrf.proc.send_signal(signal.SIGKILL)
         llrf.proc.wait(timeout=10)
-        killed_at = watch.t_ns // S
         watch.wait_for(lambda: watch.t_ns >= (killed_at + 20) * S, 120.0, "20 ticks without the LLRF")
         # the restarted LLRF: interlock tripped, its reset delay counted from its first pulse
         params["llrf_emulator"]["initial_rf_state"] = "tripped"
@@ -258,7 +260,7 @@ def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
     assert len(lost) == 1 and len(back) == 1 and lost[0] < back[0], ev
     assert [e for _k, e in ev if e.endswith("_lost")] == ["forward_power_lost"], ev     # nobody else
     k_lost, k_back = lost[0], back[0]
-    assert abs(k_lost - killed_at) <= 3
+    assert k_lost >= killed_at, (k_lost, killed_at)
     assert plant["faults"]["llrf_lost_rf_off_ticks"] == k_back - k_lost
     assert plant["faults"]["held_forward_power_ticks"] == 0
     bag = tmp_path / "run.mcap"
@@ -268,6 +270,10 @@ def test_llrf_killed_in_the_graph_is_a_recovered_trip(tmp_path, ros_env, watch):
     # nobody answered while lost (the restarted LLRF's first answers may come a few ticks before
     # the plant, racing on, takes one of them for its tick: "back")
     assert not any(k_lost <= k < restarted_at for k in pfor)
+    # the loss is declared at the first tick the killed LLRF did not answer (its last answer can
+    # miss the recorder: SIGKILL, a write in flight)
+    last_answer = max(k for k in pfor if k < k_lost)
+    assert k_lost - 2 <= last_answer <= k_lost - 1, (last_answer, k_lost)
     ser = _series(bag)
     k = np.arange(n)
     t_g = np.array([ser["t_g"][i] for i in k])
