@@ -27,6 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 from rfgun_ros import topics
 from rfgun_ros.bag.verify import StampLog, cdr_stamp_ns, msg_stamp_ns
 from rfgun_ros.errors import ConfigError
+from rfgun_ros.resources import config_path
 from rfgun_ros.supervision.inputs import MeasurementAssembler, SensorGuard
 from rfgun_ros.supervision.sampling import LatestSamples, parse_max_ages, sample_instant
 from rfgun_ros.supervision.valve import CommandHold, ValveMonitor
@@ -314,6 +315,19 @@ STOP_SIGNALS: list[int] = []
 EXIT_ACK_WAIT_S = 10.0
 
 
+#: Fast DDS reads its XML profile from this variable once, when the first participant is made
+DDS_PROFILE_VAR = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+
+def use_dds_profile(env) -> None:
+    """Point ``env`` (os.environ, or a child's environment) at the shipped Fast DDS profile,
+    config/fastdds.xml (reliable writers' heartbeat 0.2 s instead of 3 s: repairs after a lost
+    datagram and the exit's wait for acknowledgements in a fraction of a tick), unless a profile
+    is set already (a facility's own wins). Ignored by other RMWs."""
+    if not env.get(DDS_PROFILE_VAR):
+        env[DDS_PROFILE_VAR] = str(config_path("fastdds.xml"))
+
+
 def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = False) -> int:
     """The Jazzy main(): init, spin (until ``node.done`` if asked), always destroy and shut down.
 
@@ -326,6 +340,7 @@ def run(node_factory: Callable[[], ParamNode], args=None, *, until_done: bool = 
     the launcher asks for them before it terminates a node that did not stop on SIGINT.
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
+    use_dds_profile(os.environ)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = STOP_SIGNALS
     stop.clear()

@@ -1,6 +1,8 @@
 """Closed loop in-process (rfgun_ros.loop.run_closed_loop) with the true nonlinear plant:
 the paper's MPC keeps an offset after a cold-water step (Sec. 5.2); offset-free MPC does not,
 also under 10 % parameter mismatch."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -10,8 +12,12 @@ from rfgun_ros.loop import run_closed_loop
 from rfgun_ros.scenario import load_scenario
 
 
-def steady_offset_mK(scenario_name, variant):
+def steady_offset_mK(scenario_name, variant, interlock=True):
+    """Mean T_g - SP over the last 20 min (mK); ``interlock=False``: the scenario without the RF
+    interlock's trip on unheld pulses (the MPC's own steady state, not a recovery after a trip)."""
     sc = load_scenario(scenario_name)
+    if not interlock:
+        sc = dataclasses.replace(sc, rf_interlock=dataclasses.replace(sc.rf_interlock, trip_after_unheld_pulses=0))
     ctrl = MpcController(load_mpc_config(variant=variant), sc.model_params())
     lg = run_closed_loop(sc, ctrl)
     e = (lg.t_g_true - lg.setpoint) * 1e3
@@ -29,9 +35,13 @@ def test_control_offset_free_has_no_offset_under_cw_step_and_mismatch(variant):
 
 
 def test_control_paper_variant_keeps_an_offset_after_cw_step():
-    off_paper, _ = steady_offset_mK("cw_step", "paper")
-    off_free, _ = steady_offset_mK("cw_step", "offset_free")
-    assert abs(off_paper) > 2.0                   # the paper's finding (Sec. 5.2)
+    """The paper's finding (Sec. 5.2): without integral action an offset stays after the
+    cold-water step. Without the interlock's trip: with it the paper MPC's excursion beyond the
+    capture range (38.65 mK) trips the RF and the gun is lost (docs/results.md), an offset of kelvins
+    that says nothing about the MPC."""
+    off_paper, _ = steady_offset_mK("cw_step", "paper", interlock=False)
+    off_free, _ = steady_offset_mK("cw_step", "offset_free", interlock=False)
+    assert 2.0 < abs(off_paper) < 38.0, off_paper
     assert abs(off_free) < 0.5
 
 

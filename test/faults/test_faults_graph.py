@@ -82,12 +82,13 @@ def _graph(tmp_path, ros_env, scn: Path, plant_extra: dict, controller: str | No
     params = {
         "mcap_recorder": {"output": str(bag), "use_sim_time": True},
         "llrf_emulator": {"scenario": str(scn), "use_sim_time": True, "stats_file": str(tmp_path / "llrf.json")},
-        # linger 3 s: the recorder gets the last ticks before the plant's writers go away (after a
-        # SIGKILL in the graph the recorder can lag a few dozen ticks behind)
+        # (the recorder gets the last ticks even when it lags a few dozen ticks behind after a
+        # SIGKILL in the graph: every node waits at its exit until its readers acknowledged
+        # everything, nodes.common.run; the plant's default linger of 1 s suffices)
         # flow control against the recorder as rfgun sim has it (lockstep: the recorder, below the
         # loop's priority, is never more than a window behind; the 24 h soak needs it)
         "plant_sim": {"scenario": str(scn), "autostart": False, "stats_file": str(tmp_path / "plant.json"),
-                      "linger_s": 3.0, "recorder_window_ticks": RECORDER_WINDOW_TICKS, **plant_extra},
+                      "recorder_window_ticks": RECORDER_WINDOW_TICKS, **plant_extra},
     }
     if controller:
         params[controller] = {"use_sim_time": True, "stats_file": str(tmp_path / "controller.json"),

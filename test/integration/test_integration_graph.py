@@ -217,13 +217,15 @@ def test_recorder_sigterm_mid_run_leaves_complete_bag(tmp_path, ros_env):
 
 def test_mpc_offset_free_vs_paper_on_topics(tmp_path, ros_env):
     """Topic level (real processes): after a cold-water step with 10 % model mismatch the
-    offset-free MPC leaves a steady offset below 0.5 mK; the paper's MPC (no integral action)
-    keeps an offset, as the paper reports (Sec. 5.2). With the RF interlock the paper MPC's start on
-    the mismatched plant heats the gun beyond the capture range and trips the RF within seconds, on
+    offset-free MPC leaves a steady offset below 0.5 mK (900 s: settled after 600 s; in process:
+    mean offset of the last 300 s 0.01 mK). With the RF interlock the paper MPC's start on the
+    mismatched plant heats the gun beyond the capture range and trips the RF within seconds, on
     its own: the graph equals the in-process loop of the paper MPC alone (no supervisor planner) up
     to and including that trip, and the supervisor's operating modes leave AUTO only then (STANDBY
-    at the trip: no take-over inside the capture range, rfgun_ros.supervision.operating). 900 s:
-    the offset-free MPC is settled after 600 s (in process: mean offset of the last 300 s 0.01 mK)."""
+    at the trip: no take-over inside the capture range, rfgun_ros.supervision.operating); 120 s
+    show that. (The paper MPC's steady offset without integral action, Sec. 5.2, is
+    test/control/test_control_closed_loop.py's, in process: after a trip the offset measures the
+    recovery, not the MPC.)"""
     from rfgun_ros.control.config import load_mpc_config
     from rfgun_ros.control.mpc import MpcController
     doc = {"format": "rfgun_ros/scenario/1", "name": "mpc_it", "duration_s": 900, "seed": 9,
@@ -231,10 +233,10 @@ def test_mpc_offset_free_vs_paper_on_topics(tmp_path, ros_env):
            "plant_mismatch": {"tank_volume_m3": 1.1, "k_pipe_gun_W_K": 0.9, "valve_max_flow_m3_s": 1.1},
            "cold_water_degC": [{"type": "constant", "value": 40.0},
                                {"type": "step", "time_s": 60, "amplitude": 0.5}]}
-    scn = tmp_path / "mpc_it.yaml"
-    scn.write_text(yaml.safe_dump(doc), encoding="utf-8")
     offsets = {}
-    for variant in ("offset_free", "paper"):
+    for variant, duration_s in (("offset_free", 900), ("paper", 120)):
+        scn = tmp_path / f"mpc_it_{variant}.yaml"
+        scn.write_text(yaml.safe_dump({**doc, "duration_s": duration_s}), encoding="utf-8")
         run = tmp_path / variant
         cmd = [sys.executable, "-m", "rfgun_ros.cli", "sim", str(scn), "--controller", "mpc",
                "--mpc-variant", variant, "--run-dir", str(run), "--no-plot"]
@@ -258,7 +260,6 @@ def test_mpc_offset_free_vs_paper_on_topics(tmp_path, ros_env):
             first = transitions[1]
             assert (first[1], first[2]) == ("AUTO", "STANDBY") and first[0] <= k_trip, transitions
     assert offsets["offset_free"] < 0.5e-3, offsets
-    assert offsets["paper"] > 2e-3, offsets
 
 
 def test_mpc_ff_on_topics_equals_in_process_loop(tmp_path, ros_env):

@@ -63,7 +63,7 @@ def _params(tmp_path: Path, scn: Path, plant_extra=None, supervisor_extra=None, 
                            "stats_file": stats["mpc_controller"]},
         "supervisor": {"scenario": str(scn), "mode": "AUTO", "operating_modes": True,
                        "stats_file": stats["supervisor"], **(supervisor_extra or {})},
-        "plant_sim": {"scenario": str(scn), "autostart": False, "linger_s": 3.0, "stats_file": stats["plant_sim"],
+        "plant_sim": {"scenario": str(scn), "autostart": False, "stats_file": stats["plant_sim"],
                       "controller_node": ",".join(topics.COMMANDERS), "heater_commander": "supervisor",
                       **(plant_extra or {})},
     }

@@ -1,9 +1,9 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!--
   Test-only Fast DDS profile of the link-cut test (test/multihost/test_multihost_faults.py); not
-  for deployments, which use config/fastdds_multihost.xml.
+  for deployments, which use config/fastdds.xml.
 
-  = config/fastdds_multihost.xml (the reliable writers' heartbeat 0.2 s; test_multihost_units.py
+  = config/fastdds.xml (the reliable writers' heartbeat 0.2 s; test_multihost_units.py
   checks that the two data_writer profiles agree) plus a default participant profile with a short
   participant lease: 6 s instead of Fast DDS's 20 s, announced every 1 s instead of 3 s. A link cut
   longer than the lease makes the hosts forget each other (and rediscover each other after the
@@ -34,7 +34,7 @@
       </builtin>
     </rtps>
   </participant>
-  <data_writer profile_name="rfgun_multihost_writer" is_default_profile="true">
+  <data_writer profile_name="rfgun_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod>
         <sec>0</sec>

@@ -9,7 +9,7 @@ private /24 that exists only on their veth links; discovery is unicast to the na
 The ``lab`` fixture (conftest.py) skips with the reason when namespaces cannot be made (not
 root, no ``ip``, no permission) and removes the namespaces in its finalizer, also on failure.
 Every node gets a Fast DDS XML profile (FASTRTPS_DEFAULT_PROFILES_FILE): the deployment's
-config/fastdds_multihost.xml, or the link-cut test's SHORT_LEASE_PROFILE (the same writer
+config/fastdds.xml, or the link-cut test's SHORT_LEASE_PROFILE (the same writer
 heartbeat plus a short participant lease). The sniffer helpers check that discovery stayed
 unicast to the lab's hosts (ROS_AUTOMATIC_DISCOVERY_RANGE / ROS_STATIC_PEERS honoured).
 """
@@ -35,7 +35,7 @@ from rfgun_ros.sim_cli import RECORDER_WINDOW_TICKS
 HOSTS = ("plant", "ctrl", "rec")
 NODE_HOST = {"plant_sim": "plant", "llrf_emulator": "plant", "supervisor": "ctrl", "mpc_controller": "ctrl",
              "pid_controller": "ctrl", "mcap_recorder": "rec"}
-#: test-only Fast DDS profile: config/fastdds_multihost.xml's writer heartbeat plus a participant
+#: test-only Fast DDS profile: config/fastdds.xml's writer heartbeat plus a participant
 #: lease of a few wall s (Fast DDS default 20 s), so that link cuts longer than the lease are short
 SHORT_LEASE_PROFILE = Path(__file__).with_name("fastdds_short_lease.xml")
 _FASTDDS_NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
@@ -122,7 +122,7 @@ def make_graph(run_dir: Path, base_env: dict, lab: NetnsLab | None, scenario: st
     """Parameters as ``rfgun sim SCENARIO --controller mpc`` writes them (rfgun_ros.sim_cli: the
     supervised graph, MPC in AUTO, PID as BACKUP), one
     params file for every host (each node reads its own section); ``fastdds_profile``: the Fast
-    DDS XML profile of every node, None = config/fastdds_multihost.xml (docs/deployment.md)."""
+    DDS XML profile of every node, None = config/fastdds.xml (docs/deployment.md)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     bag = run_dir / "run.mcap"
     stats = {n: run_dir / f"{n}.stats.json" for n in ("plant_sim", "llrf_emulator", "controller", "mcap_recorder",
@@ -154,7 +154,7 @@ def make_graph(run_dir: Path, base_env: dict, lab: NetnsLab | None, scenario: st
     write_params(pf, params)
     env = dict(base_env, ROS_LOG_DIR=str(run_dir / "log"))
     # (default: the deployment recipe's profile, writer heartbeat 0.2 s)
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(fastdds_profile or config_path("fastdds_multihost.xml"))
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(fastdds_profile or config_path("fastdds.xml"))
     return Graph(Launcher(run_dir, env, pf), lab, env, run_dir, bag, stats)
 
 

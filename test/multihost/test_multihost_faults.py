@@ -73,10 +73,10 @@ SCHEDULE = [(3.0, "ctrl", 4.0), (9.0, "rec", 3.0), (14.0, "ctrl", 8.0), (26.0, "
 END_WALL_S = 37.0
 PROFILE = SHORT_LEASE_PROFILE
 #: RFGUN_LINKCUT=issue: issue #13's own cuts (controller host 5 s and 60 s, recorder host 5 s and
-#: 23 s) with the deployment's profile (config/fastdds_multihost.xml: Fast DDS's 20 s lease), 114
+#: 23 s) with the deployment's profile (config/fastdds.xml: Fast DDS's 20 s lease), 114
 #: wall s instead of 37 s; the 20 s table of docs/faults.md came from this schedule
 if os.environ.get("RFGUN_LINKCUT") == "issue":
-    PROFILE = config_path("fastdds_multihost.xml")
+    PROFILE = config_path("fastdds.xml")
     LEASE_S = 20.0          # Fast DDS's default participant lease (the shipped profile leaves it)
     SCHEDULE = [(3.0, "ctrl", 5.0), (14.0, "rec", 5.0), (23.0, "ctrl", 60.0), (87.0, "rec", 23.0)]
     END_WALL_S = 114.0

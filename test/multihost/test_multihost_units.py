@@ -54,11 +54,11 @@ def test_no_lab_without_root_or_ip(monkeypatch):
 
 
 def test_short_lease_profile_is_the_deployment_one_plus_the_lease_only():
-    """The test-only profile keeps config/fastdds_multihost.xml's writer profile unchanged and
+    """The test-only profile keeps config/fastdds.xml's writer profile unchanged and
     sets nothing of the participant but its lease: locators, transports and initial peers stay
     rmw_fastrtps's (ROS_AUTOMATIC_DISCOVERY_RANGE / ROS_STATIC_PEERS applied on top)."""
     test_root = ET.parse(SHORT_LEASE_PROFILE).getroot()
-    shipped_root = ET.parse(config_path("fastdds_multihost.xml")).getroot()
+    shipped_root = ET.parse(config_path("fastdds.xml")).getroot()
     writers = [[ET.tostring(e) for e in r.iterfind("f:data_writer", _NS)] for r in (test_root, shipped_root)]
     assert writers[0] == writers[1] and len(writers[0]) == 1
     assert shipped_root.find("f:participant", _NS) is None        # (the deployment keeps Fast DDS's lease)

@@ -98,3 +98,27 @@ def test_the_change_hook_sees_the_new_values(ros_env):
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_nodes_load_the_shipped_dds_profile_unless_one_is_set():
+    """``use_dds_profile``: the shipped config/fastdds.xml (a Fast DDS profile whose default writer
+    has a heartbeat shorter than Fast DDS's 3 s) when the variable is unset or empty; a profile set
+    by the user is kept."""
+    import xml.etree.ElementTree as ET
+
+    from rfgun_ros.nodes.common import DDS_PROFILE_VAR, use_dds_profile
+    env = {}
+    use_dds_profile(env)
+    root = ET.parse(env[DDS_PROFILE_VAR]).getroot()
+    ns = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    (writer,) = root.iterfind("f:data_writer", ns)
+    assert writer.get("is_default_profile") == "true"
+    hb = writer.find("f:times/f:heartbeatPeriod", ns)
+    period_s = int(hb.find("f:sec", ns).text) + int(hb.find("f:nanosec", ns).text) * 1e-9
+    assert 0.0 < period_s < 3.0, period_s
+    env = {DDS_PROFILE_VAR: ""}
+    use_dds_profile(env)
+    assert env[DDS_PROFILE_VAR].endswith("fastdds.xml")
+    env = {DDS_PROFILE_VAR: "/etc/facility/dds.xml"}
+    use_dds_profile(env)
+    assert env == {DDS_PROFILE_VAR: "/etc/facility/dds.xml"}
