@@ -466,7 +466,7 @@ def test_gateway_serves_the_running_gun(tmp_path, ros_env, ca):
     expect = [min(61.35 + SP_RATE_K_PER_S * k, 61.35 + SP_STEP_K) for k in range(DURATION_S)]
     np.testing.assert_allclose([sp[t] for t in ticks], expect, rtol=0, atol=1e-9)
     assert _collapse([e[0] for e in events["RFGUN:SP"] if e[2] not in (UDF, TIMEOUT_STATUS)]) == \
-        _collapse([sp[t] for t in ticks])
+        _collapse([sp[t] for t in ticks]), f"RFGUN:SP events (value, severity, status, t, stamp): {events['RFGUN:SP'][:8]}"
     # the gun follows: by the end of the ramp the true T_g has made more than half the step, and
     # from 2.25 ramp durations on its mean is within 10 % of the step of the new set point and no
     # reading is off by more than a quarter of the step (1 mK sensor noise drives the PID)
