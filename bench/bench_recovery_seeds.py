@@ -4,14 +4,17 @@ restart"): the scenario run in process with the graph's planner and MPC
 interlock of config/rf_interlock.yaml), one run per seed. Per run: the number of second trips (the
 LLRF's report back to ``tripped`` after its first restart began), the recovery time from the RF-off
 end (until |T_g - T_res| <= 10 mK for good, s), the worst |T_g - T_res| after the field reached 1
-while the ramp was running (mK). The two sweeps of the doc::
+while the ramp was running (mK). The sweeps of the doc (with the default planner; ``--no-edge-ramp``
+for the figures of the planner before)::
 
     nice -n 19 .venv/bin/python bench/bench_recovery_seeds.py --off 60:70 --seeds 41:301
     nice -n 19 .venv/bin/python bench/bench_recovery_seeds.py --off 55:155 --seeds 1:81
+    nice -n 19 .venv/bin/python bench/bench_recovery_seeds.py --off 60:61 --seeds 1:31     # also 60:150, 60:660
 
-``--pausing-ramp`` and ``--valve-braking``: the experimental planner options measured in the doc;
-``--edge-ramp``: the hot-edge ramp (``make_planner(edge_ramp=True)``: heat beyond the hot edge,
-ride it, glide in; docs/recovery.md "Robustness").
+The planner is the graph's default, the hot-edge ramp (``make_planner()``: heat beyond the hot edge,
+ride it, glide in; docs/recovery.md "Robustness"). ``--no-edge-ramp``: the planner before
+(``make_planner(edge_ramp=False)``, the landing law alone through the field ramp), with
+``--pausing-ramp`` and ``--valve-braking`` the experimental options of that planner measured in the doc.
 
 About 3 s per seed (one process; run it alone on a loaded machine).
 """
@@ -64,9 +67,12 @@ def main(argv=None) -> int:
     ap.add_argument("--pausing-ramp", action="store_true",
                     help="plan with the interlock's pausing ramp (make_planner(pausing_ramp=True))")
     ap.add_argument("--valve-braking", action="store_true", help="PlannerConfig(valve_braking=True)")
-    ap.add_argument("--edge-ramp", action="store_true",
-                    help="the hot-edge ramp: make_planner(edge_ramp=True)")
+    ap.add_argument("--no-edge-ramp", dest="edge_ramp", action="store_false",
+                    help="without the hot-edge ramp (the default): make_planner(edge_ramp=False)")
     a = ap.parse_args(argv)
+    if a.edge_ramp and (a.pausing_ramp or a.valve_braking):
+        ap.error("--pausing-ramp and --valve-braking are options of the planner without the hot-edge ramp: "
+                 "add --no-edge-ramp")
     kw = {"pausing_ramp": a.pausing_ramp, "edge_ramp": a.edge_ramp}
     if a.valve_braking:
         from rfgun_ros.planning.planner import PlannerConfig

@@ -33,7 +33,8 @@ def _recovery_results(args) -> int:
     print(table)
     if not args.no_write:
         from rfgun_ros.planning.supervised import recovery_doc
-        write_recovery_section(Path(args.output), recovery_doc(table, time.perf_counter() - t0, rows))
+        write_recovery_section(Path(args.output), recovery_doc(table, time.perf_counter() - t0, rows,
+                                                                edge_ramp=args.edge_ramp))
         print(f"wrote the recovery section of {args.output}")
     return 0
 
@@ -91,8 +92,10 @@ def register(subparsers) -> None:
                         "resonance tracker), set point steps, with the supervisor (recovery planner) against "
                         "the computed minimum; replaces only that section of the output file (about 1 h)")
     p.add_argument("--no-write", action="store_true", help="with --recovery: print the table only")
-    p.add_argument("--edge-ramp", action="store_true",
-                   help="with --recovery: the planner with the hot-edge ramp (docs/recovery.md, \"Robustness\")")
+    p.add_argument("--no-edge-ramp", dest="edge_ramp", action="store_false",
+                   help="with --recovery: the planner without the hot-edge ramp (the landing law alone through the "
+                        "field ramp, the default before; docs/recovery.md, \"Robustness\"); the default is the "
+                        "hot-edge ramp")
     p.set_defaults(func=_results)
     e = subparsers.add_parser("export-model", help="export the MPC's discrete model and tuning to an .npz")
     e.add_argument("-o", "--output", required=True, help="output file FILE.npz")

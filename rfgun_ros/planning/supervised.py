@@ -92,12 +92,15 @@ class SupervisedController:
         return out
 
 
-def make_supervised(scenario: Scenario, *, tracker: bool = False, edge_ramp: bool = False) -> SupervisedController:
+def make_supervised(scenario: Scenario, *, tracker: bool = False, edge_ramp: bool = True) -> SupervisedController:
     """The supervisor for ``scenario``: planner on the controllers' model parameters, the restart
     profile of the scenario's RF interlock (ramp from the start of ``restarting``, ``ramp_s`` in s).
     ``edge_ramp``: the hot-edge ramp (docs/recovery.md "Robustness";
-    :func:`rfgun_ros.supervision.operating.edge_ramp_config` with the interlock's pausing ramp, as
-    ``make_planner(edge_ramp=True)`` of the graph)."""
+    :func:`rfgun_ros.supervision.operating.edge_ramp_config` with the scenario's sensor noise and the
+    interlock's pausing ramp, as the graph's :func:`~rfgun_ros.supervision.operating.make_planner`).
+    On by default, as in the graph: over noise seeds it removes the second trips of the landing law
+    alone after a restart from outside the capture range; ``edge_ramp=False`` is the planner before
+    (the clock profile of the ramp, ``rfgun results --recovery --no-edge-ramp``)."""
     from rfgun_ros.planning.restart import PausingRamp
     params = scenario.model_params()
     config = None
@@ -124,8 +127,9 @@ class SupervisedRun:
 
 
 def run_supervised(scenario: Scenario, *, tracker: bool = False, progress=None,
-                   edge_ramp: bool = False) -> SupervisedRun:
-    """Run ``scenario`` in process with :func:`make_supervised` (``tracker``, ``edge_ramp``)."""
+                   edge_ramp: bool = True) -> SupervisedRun:
+    """Run ``scenario`` in process with :func:`make_supervised` (``tracker``, ``edge_ramp``: the
+    hot-edge ramp, the default)."""
     ctl = make_supervised(scenario, tracker=tracker, edge_ramp=edge_ramp)
     holder = {}
 
@@ -219,9 +223,9 @@ def scenario_row(run: SupervisedRun, limit=None) -> dict:
                 rms_mK=float(np.sqrt(np.mean(err[after] ** 2)) * 1e3))
 
 
-def run_recovery_table(names=RECOVERY_SCENARIOS, *, progress=None, edge_ramp: bool = False) -> list[dict]:
+def run_recovery_table(names=RECOVERY_SCENARIOS, *, progress=None, edge_ramp: bool = True) -> list[dict]:
     """Run each (scenario, tracker) of ``names`` with the supervisor (``edge_ramp``: the hot-edge
-    ramp, :func:`make_supervised`), compute its minimum; rows."""
+    ramp of :func:`make_supervised`, the default; False: the planner before), compute its minimum; rows."""
     from rfgun_ros.scenario import load_scenario
     rows = []
     limits: dict[str, object] = {}
@@ -289,10 +293,16 @@ def goal_lines(rows: list[dict]) -> list[str]:
     return out
 
 
-def recovery_doc(table: str, wall_s: float, rows: list[dict] | None = None, how: str = "") -> str:
-    """The docs/results.md section around the table (definitions, the command, the goals)."""
+def recovery_doc(table: str, wall_s: float, rows: list[dict] | None = None, how: str = "",
+                 edge_ramp: bool = True) -> str:
+    """The docs/results.md section around the table (definitions, the command, the goals);
+    ``edge_ramp``: the planner the table was run with (:func:`make_supervised`)."""
     goals = "\n".join(["", "Goals (computed from the table):", ""] + goal_lines(rows)) + "\n" if rows else ""
     how = how or f"{wall_s / 60:.0f} min on the shared 2-core machine"
+    ramp = ("through a field ramp that starts outside the capture range the hot-edge ramp, the default "
+            "(docs/recovery.md, \"Robustness\")" if edge_ramp else
+            "run with `--no-edge-ramp`: through the field ramp the landing law alone, without the hot-edge ramp "
+            "(docs/recovery.md, \"Robustness\")")
     return f"""## RF trips, restarts, standby, start-up, resonance drift, set point steps (issue #11)
 
 Produced by `rfgun results --recovery` (in-process, {how};
@@ -301,7 +311,7 @@ progress on stderr): each scenario file of config/scenarios/ through `rfgun_ros.
 config/rf_interlock.yaml -- interlock delay 10 s, field ramp 30 s that pauses on unheld pulses, a trip
 after 10 unheld pulses at full field -- and the supervisor's set point ramp) with the supervisor's
 controller `RecoveryPlanner` (rfgun_ros/planning/, docs/recovery.md: the `offset_free_ff` MPC in
-operation, the nonlinear planner with the heater in standby/recovery/start-up), 1 mK sensor noise,
+operation, the nonlinear planner with the heater in standby/recovery/start-up; {ramp}), 1 mK sensor noise,
 the scenario's seed. The computed minimum is `rfgun_ros.planning.limits.LimitProblem` on the *same*
 scenario (plant, RF state machine, resonance) without noise, with an oracle that knows the state and
 the restart profile (docs/recovery.md, "The minimum time").

@@ -172,7 +172,7 @@ def edge_ramp_config(base=None, sigma_K: float = 0.0):
 
 
 def make_planner(scenario, params=None, *, run_mpc: bool = True, pausing_ramp: bool = False,
-                 config=None, edge_ramp: bool = False) -> GraphPlanner:
+                 config=None, edge_ramp: bool = True) -> GraphPlanner:
     """The planner for ``scenario``: on the controller's model (``params``, default the
     scenario's), with the restart profile of its RF interlock (the field ramp from the start of
     ``restarting``; the interlock's reset delay is part of ``tripped``). ``pausing_ramp``: plan
@@ -180,8 +180,13 @@ def make_planner(scenario, params=None, *, run_mpc: bool = True, pausing_ramp: b
     stepped from the LLRF's reported field along each prediction, a prediction failing on a tick
     unheld at full field) instead of the clock profile (experimental, docs/recovery.md
     "Robustness"); ``config``: a :class:`~rfgun_ros.planning.planner.PlannerConfig`; ``edge_ramp``:
-    the hot-edge ramp (:func:`edge_ramp_config` over ``config``, with the pausing ramp; opt-in,
-    docs/recovery.md "Robustness")."""
+    the hot-edge ramp (:func:`edge_ramp_config` over ``config`` with the scenario's sensor noise, and
+    the pausing ramp). **On by default** (docs/recovery.md "Robustness"): over 30 noise seeds of the
+    graph twin it has no second trip after a 1 s, 90 s or 10 min trip, where the landing law alone
+    (``edge_ramp=False``, the planner before; ``pausing_ramp`` then selects its restart profile)
+    trips the RF a second time in 2, 2 and 10 of 30. The warm restarts and the start-up do not
+    change: the warm plan comes first, and the option acts only during a field ramp that starts
+    outside the capture range."""
     from rfgun_ros.planning.restart import PausingRamp, RampRestart
     if edge_ramp:
         config = edge_ramp_config(config, sigma_K=scenario.sensor_noise_std_K)

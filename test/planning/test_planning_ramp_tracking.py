@@ -104,6 +104,19 @@ def test_warm_restart_holds_every_pulse_of_the_ramp(seed):
     assert np.all(np.abs(dev[k_on + 5:]) <= 0.010)
 
 
+def test_warm_restart_is_the_same_with_and_without_the_hot_edge_ramp():
+    # the default planner's hot-edge ramp acts only on a field ramp that starts outside the capture
+    # range; after an hour of standby at T_res the warm plan engages first: the run of the planner
+    # without it (edge_ramp=False) bit for bit
+    sc = _one_hour_trip(1)
+    on, twin = run_graph_twin(sc)
+    off, _ = run_graph_twin(sc, edge_ramp=False)
+    assert twin.planner.cfg.edge_paced_ramp
+    assert np.any(on.rf_state_code == 3)
+    assert np.array_equal(on.valve, off.valve) and np.array_equal(on.heater, off.heater)
+    assert np.array_equal(on.t_g_true, off.t_g_true)
+
+
 def test_cold_restart_is_not_planned_as_warm():
     # a 10 s trip: the gun is on the cold branch when the ramp starts (kelvins below T_res, outside the
     # capture range): the warm plan is not used and the run is that of the planner without it, bit for bit

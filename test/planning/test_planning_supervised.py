@@ -84,21 +84,36 @@ def test_with_the_tracker_the_planner_resonance_follows_the_tracker_set_point():
     assert ctl.setpoints[-1] == ctl.tracker.setpoint_degC
 
 
-def test_results_planner_edge_ramp_is_opt_in():
-    """``make_supervised(edge_ramp=True)`` (``rfgun results --recovery --edge-ramp``): the interlock's
-    pausing ramp and the hot-edge configuration of the graph's ``make_planner(edge_ramp=True)``; the
-    default is the clock profile and the default planner configuration."""
+def test_results_planner_is_the_edge_ramp_by_default_and_the_planner_before_on_request():
+    """``make_supervised`` (``rfgun results --recovery``): by default the interlock's pausing ramp and the
+    hot-edge configuration of the graph's ``make_planner``, the glide's state spread = the scenario's
+    sensor noise; ``edge_ramp=False`` (``--no-edge-ramp``): the clock profile and the plain configuration."""
     from rfgun_ros.planning.planner import PlannerConfig
     from rfgun_ros.planning.restart import PausingRamp, RampRestart
     from rfgun_ros.planning.supervised import make_supervised
-    from rfgun_ros.supervision.operating import edge_ramp_config
-    sc = scenario_from_mapping({"name": "s", "duration_s": 10, "sensor_noise_std_K": 0.0}, where="test")
-    on = make_supervised(sc, edge_ramp=True).planner
+    from rfgun_ros.supervision.operating import edge_ramp_config, make_planner
+    sc = scenario_from_mapping({"name": "s", "duration_s": 10, "sensor_noise_std_K": 0.0015}, where="test")
+    on = make_supervised(sc).planner
     assert isinstance(on.restart, PausingRamp) and on.restart.ramp_s == sc.rf_interlock.ramp_s
-    assert on.cfg == edge_ramp_config()
-    off = make_supervised(sc).planner
+    assert on.cfg == edge_ramp_config(sigma_K=0.0015) == make_planner(sc).cfg
+    assert on.cfg.edge_paced_ramp and on.cfg.glide_state_sigma_K == 0.0015
+    off = make_supervised(sc, edge_ramp=False).planner
     assert isinstance(off.restart, RampRestart) and not isinstance(off.restart, PausingRamp)
-    assert off.cfg == PlannerConfig()
+    assert off.cfg == PlannerConfig() and not off.cfg.edge_paced_ramp
+
+
+def test_results_cli_selects_the_planner_before_only_on_request():
+    """``rfgun results --recovery``: the hot-edge ramp; ``--no-edge-ramp``: the planner before."""
+    import argparse
+    from rfgun_ros.control.cli import register
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers())
+    assert ap.parse_args(["results", "--recovery"]).edge_ramp is True
+    assert ap.parse_args(["results", "--recovery", "--no-edge-ramp"]).edge_ramp is False
+    from rfgun_ros.planning.supervised import recovery_doc
+    assert "the hot-edge ramp, the default" in recovery_doc("TABLE", 60.0)
+    before = recovery_doc("TABLE", 60.0, edge_ramp=False)
+    assert "`--no-edge-ramp`" in before and "the hot-edge ramp, the default" not in before
 
 
 def test_edge_ramp_glide_start_is_robust_to_the_sensor_noise():
@@ -106,12 +121,15 @@ def test_edge_ramp_glide_start_is_robust_to_the_sensor_noise():
     the capture edge of T_g, so the glide's outcome amplifies the T_g sensor's noise ~30 times; the
     glide starts only if its prediction lands also from T_g -+ the noise sigma. trip_1s through the
     results path with the edge ramp started the glide on a measurement 1.07 mK below the true gun
-    and tripped the RF a second time (recovery 940 s); with the check: no second trip, ratio <= 1.25."""
-    from rfgun_ros.planning.supervised import make_supervised
+    and tripped the RF a second time (recovery 940 s); with the check (the default planner of
+    ``rfgun results --recovery``): no second trip, back inside +-10 mK for good."""
+    from rfgun_ros.planning.supervised import make_supervised, scenario_row
     from rfgun_ros.scenario import load_scenario
     sc = load_scenario("trip_1s")
-    assert make_supervised(sc, edge_ramp=True).planner.cfg.glide_state_sigma_K == sc.sensor_noise_std_K > 0.0
-    run = run_supervised(sc, edge_ramp=True)
+    assert make_supervised(sc).planner.cfg.glide_state_sigma_K == sc.sensor_noise_std_K > 0.0
+    run = run_supervised(sc)
     assert run.trips == 1          # the scenario's own trip only
     code = np.asarray(run.log.rf_state_code)
     assert code[-1] == 1
+    row = scenario_row(run)
+    assert row["second_trips"] == 0 and row["back"] and math.isfinite(row["recovery_s"])

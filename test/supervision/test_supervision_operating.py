@@ -160,25 +160,37 @@ def test_graph_planner_can_plan_with_the_interlocks_pausing_ramp():
     from rfgun_ros.scenario import load_scenario
     from rfgun_ros.supervision.operating import make_planner
     sc = load_scenario("trip_10s")
-    pl = make_planner(sc, pausing_ramp=True)
+    pl = make_planner(sc, pausing_ramp=True, edge_ramp=False)
     assert isinstance(pl.restart, PausingRamp) and pl.restart.ramp_s == sc.rf_interlock.ramp_s
-    assert not isinstance(make_planner(sc).restart, PausingRamp)     # the default: the clock profile
+    # the planner before, without the option: the clock profile
+    assert not isinstance(make_planner(sc, edge_ramp=False).restart, PausingRamp)
 
 
-def test_edge_ramp_is_opt_in_and_configures_the_pausing_ramp():
-    """``make_planner(edge_ramp=True)``: the pausing ramp and the hot-edge configuration; off by default."""
-    from rfgun_ros.planning.restart import PausingRamp
+def test_edge_ramp_is_the_default_and_configures_the_pausing_ramp():
+    """``make_planner``: by default the pausing ramp and the hot-edge configuration, the glide's state
+    spread = the scenario's sensor noise; ``edge_ramp=False``: the planner before (clock profile, plain
+    configuration)."""
+    from rfgun_ros.planning.planner import PlannerConfig
+    from rfgun_ros.planning.restart import PausingRamp, RampRestart
     from rfgun_ros.scenario import load_scenario
     from rfgun_ros.supervision.operating import edge_ramp_config, make_planner
     sc = load_scenario("trip_10s")
-    pl = make_planner(sc, edge_ramp=True)
-    assert isinstance(pl.restart, PausingRamp)
+    assert sc.sensor_noise_std_K > 0.0
+    pl = make_planner(sc)
+    assert isinstance(pl.restart, PausingRamp) and pl.restart.ramp_s == sc.rf_interlock.ramp_s
     assert pl.cfg.edge_paced_ramp and pl.cfg.ramp_pulse_level
     assert pl.cfg.predicted_cold_margin_pulses == 1.0 and pl.cfg.predicted_trip_margin_K == CAPTURE_MARGIN_K
-    default = make_planner(sc).cfg
-    assert not default.edge_paced_ramp and not default.ramp_pulse_level
-    assert default.predicted_cold_margin_pulses == 0.0 and default.predicted_trip_margin_K == 0.0
-    assert edge_ramp_config(dataclasses.replace(default, hold_s=30)).hold_s == 30
+    assert pl.cfg.glide_state_sigma_K == sc.sensor_noise_std_K
+    assert make_planner(sc, edge_ramp=True).cfg == pl.cfg
+    before = make_planner(sc, edge_ramp=False)
+    assert isinstance(before.restart, RampRestart) and not isinstance(before.restart, PausingRamp)
+    assert before.cfg == PlannerConfig()
+    assert not before.cfg.edge_paced_ramp and not before.cfg.ramp_pulse_level
+    assert before.cfg.predicted_cold_margin_pulses == 0.0 and before.cfg.predicted_trip_margin_K == 0.0
+    assert edge_ramp_config(dataclasses.replace(before.cfg, hold_s=30)).hold_s == 30
+    # a configuration given with the default: the edge ramp over it
+    assert make_planner(sc, config=dataclasses.replace(PlannerConfig(), hold_s=30)).cfg == \
+        edge_ramp_config(dataclasses.replace(PlannerConfig(), hold_s=30), sigma_K=sc.sensor_noise_std_K)
 
 
 def test_predicted_ramp_tick_is_the_llrfs_pulses():
@@ -204,9 +216,10 @@ def test_predicted_ramp_tick_is_the_llrfs_pulses():
         assert p_pred == pytest.approx(p_avg, rel=1e-9), (dev_K, f0)
 
 
-def test_edge_ramp_lands_a_seed_that_trips_with_the_default_planner():
-    """Seed 49 of the robustness sweep (10 s trip, docs/recovery.md "Robustness"): the default planner trips
-    the RF a second time at the end of the field ramp; the hot-edge ramp does not and is back as fast."""
+def test_default_edge_ramp_lands_a_seed_that_trips_with_the_planner_before():
+    """Seed 49 of the robustness sweep (10 s trip, docs/recovery.md "Robustness"): the planner before
+    (``edge_ramp=False``: the landing law alone through the field ramp) trips the RF a second time at the
+    end of the field ramp; the default, the hot-edge ramp, does not and is back as fast."""
     from rfgun_ros.model.rf_state import STATE_CODES
     from rfgun_ros.planning.rig import recovery_time_s
     from rfgun_ros.supervision.operating import run_graph_twin
@@ -214,11 +227,12 @@ def test_edge_ramp_lands_a_seed_that_trips_with_the_default_planner():
                                 "control_period_s": 1.0, "seed": 49, "llrf_model": "amplitude_loop",
                                 "sensor_noise_std_K": 0.001, "rf_off": [[60.0, 70.0]]})
     out = {}
-    for edge in (False, True):
-        lg, _ = run_graph_twin(sc, edge_ramp=edge)
+    for name, kw in (("before", {"edge_ramp": False}), ("default", {})):
+        lg, twin = run_graph_twin(sc, **kw)
+        assert twin.planner.cfg.edge_paced_ramp == (name == "default")
         code = lg.rf_state_code
         k3 = int(np.argmax(code == STATE_CODES["restarting"]))
         trips = int(np.sum((code[k3:-1] != STATE_CODES["tripped"]) & (code[k3 + 1:] == STATE_CODES["tripped"])))
-        out[edge] = (trips, recovery_time_s(lg.t_s, lg.t_g_true, float(lg.t_res[-1]), 70.0))
-    assert out[False][0] >= 1
-    assert out[True][0] == 0 and out[True][1] <= out[False][1] and out[True][1] < 740.0
+        out[name] = (trips, recovery_time_s(lg.t_s, lg.t_g_true, float(lg.t_res[-1]), 70.0))
+    assert out["before"][0] >= 1
+    assert out["default"][0] == 0 and out["default"][1] <= out["before"][1] and out["default"][1] < 740.0
