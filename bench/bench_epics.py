@@ -1,6 +1,6 @@
 """EPICS gateway: monitor latency, and the control loop's tick time with and without CA clients.
 
-1. Latency (real time, 5 ticks per wall s, the shipped PV map with its 10 Hz rate limit):
+1. Latency (real time, 5 ticks per wall s, the PV map with every PV at 10 Hz, LATENCY_RATE_HZ):
    the plant runs as a subclass of plant_sim that notes the wall time of each T_g publish; a
    pyepics client (test/nodes/epics_client.py, its own process) notes the wall time of each T_g
    monitor callback; matched by value (noisy readings are unique). p50 / p99 / max in ms.
@@ -220,8 +220,14 @@ def scenario(tmp: Path, ticks: int) -> Path:
 
 
 # ---- 1. latency ------------------------------------------------------------------------------------------
-def latency_run(tmp: Path, env: dict, port: int, ticks: int, gateway_nice: int = 10, tag: str = "") -> dict:
-    """Run 1: p50/p99/max of T_g publish -> pyepics callback, ms."""
+#: PV rate of the latency run (Hz): above its 5 ticks per s, so every tick is posted on arrival
+LATENCY_RATE_HZ = 10.0
+
+
+def latency_run(tmp: Path, env: dict, port: int, ticks: int, gateway_nice: int = 10, tag: str = "",
+                pv_file: str = "") -> dict:
+    """Run 1: p50/p99/max of T_g publish -> pyepics callback, ms. ``pv_file``: the PV map ('' = the
+    shipped one); its rate must be above the 5 ticks per s, or the figure holds the pacing delay."""
     scn = scenario(tmp, ticks)
     pf = tmp / f"latency{tag}.yaml"
     pf.write_text(yaml.safe_dump({
@@ -231,7 +237,7 @@ def latency_run(tmp: Path, env: dict, port: int, ticks: int, gateway_nice: int =
         "plant_sim": {"ros__parameters": {"scenario": str(scn), "autostart": False, "mode": "realtime",
                                           "rate_factor": 5.0, "linger_s": 1.0, "controller_node": "mpc_controller"}},
         "epics_gateway": {"ros__parameters": {"server_port": port, "interfaces": "127.0.0.1",
-                                              "nice": gateway_nice}}}))
+                                              "nice": gateway_nice, "pv_file": pv_file}}}))
     pub_file = tmp / f"pub_times{tag}.json"
     run_dir = tmp / f"latency{tag}"
     run_dir.mkdir()
@@ -507,12 +513,15 @@ def main(argv=None) -> int:
     rep.start("repeater", [sys.executable, "-c", "from caproto.sync.repeater import run; run(host='127.0.0.1')"])
     try:
         pvf = pv_map(tmp, a.max_rate_hz)
+        # the latency of the path, not of the pacing: every PV at 10 Hz, twice the run's 5 ticks
+        # per s (the shipped 2 Hz would hold most ticks back until their interval has passed)
+        lat_pvf = pv_map(tmp, LATENCY_RATE_HZ)
         nices = [int(x) for x in a.latency_nice.split(",") if x.strip()] or [a.gateway_nice]
         lats = {nv: [] for nv in nices}
         lat = None
         for r in range(0 if a.no_latency else a.latency_repeats):
             for nv in nices:       # interleaved
-                lat = latency_run(tmp, env, port, a.latency_ticks, nv, f"_{r}_nice{nv}")
+                lat = latency_run(tmp, env, port, a.latency_ticks, nv, f"_{r}_nice{nv}", lat_pvf)
                 lats[nv].append(lat)
                 print(f"monitor latency T_g (plant publish -> pyepics callback), real time 5 ticks/s, gateway "
                       f"nice {nv}: {lat['matched']} of {lat['ticks']} ticks matched: p50 {lat['p50_ms']:.2f} ms, "

@@ -20,9 +20,13 @@
 format: rfgun_ros/epics_pvs/1
 prefix: "RFGUN:"
 defaults:
-  # 10 Hz: the rate an operator display or an archiver can use; the control loop ticks at 1 Hz
-  # in real time, so every tick is posted (a faster lockstep run is thinned, latest value kept)
-  max_rate_hz: 10.0
+  # 2 Hz: twice the control loop's 1 Hz, so in real time every tick is posted, with margin for
+  # the tick's jitter; an archiver samples at 1 Hz, an operator display refreshes at up to 10 Hz
+  # (CS-Studio's display builder: update_delay 100 ms) but a 1 Hz loop gives it nothing more to
+  # show. A faster-than-real-time run is thinned to 2 posts per wall s (latest value kept): each
+  # post costs the gateway and every client CPU, on this 2-core test machine the loop's own
+  # (docs/control_system.md: 10 CA clients slowed a lockstep run 1.104x at 10 Hz, 1.016x at 2 Hz).
+  max_rate_hz: 2.0
   deadband: 0.0
   stale_s: 0.0
   precision: 3

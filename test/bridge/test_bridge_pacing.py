@@ -24,8 +24,8 @@ class FakeClock:
 def test_interval_is_the_fastest_pv_of_the_topic_and_zero_if_one_takes_every_update():
     smap = load_signal_map()
     by_topic = smap.topic_pvs()
-    # shipped map: every topic PV at 10 Hz -> one take per 0.1 s
-    assert {t: topic_interval_s(s) for t, s in by_topic.items()} == {t: pytest.approx(0.1) for t in by_topic}
+    # shipped map: every topic PV at 2 Hz -> one take per 0.5 s
+    assert {t: topic_interval_s(s) for t, s in by_topic.items()} == {t: pytest.approx(0.5) for t in by_topic}
     t_g = by_topic["/rfgun/sensors/t_g"]
     fast = [type(t_g[0])(**{**t_g[0].__dict__, "max_rate_hz": 25.0}), *t_g[1:]]
     assert topic_interval_s(fast) == pytest.approx(0.04)

@@ -705,6 +705,6 @@ def test_rfgun_sim_starts_the_gateway_with_the_graph(tmp_path, ros_env, ca):
     # the topics this graph publishes (no MPC prediction is read; detuning and RF state come from the LLRF)
     published = set(topics.OPTIONAL_SUBSCRIPTIONS["epics_gateway"]) - {topics.CLOCK, topics.DIAGNOSTICS}
     assert set(st["messages"]) >= published, st["messages"]
-    # paced (10 Hz) at up to ~100 ticks per wall s: at least the first tick's message, at most all
+    # paced (2 Hz) at up to ~100 ticks per wall s: at least the first tick's message, at most all
     assert all(1 <= st["messages"][t] <= n for t in published), st["messages"]
     assert st["counts"]["posted"] > 0
