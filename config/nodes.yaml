@@ -388,6 +388,10 @@ supervisor:
     # plant parameter YAML of the planner's model ('' = the scenario's, or the nominal one; the
     # MPC's model_params_file) [read-only]
     model_params_file: ""
+    # K: standard deviation of the T_g sensor's noise, used by the recovery planner's hot-edge ramp
+    # (its glide starts only if it lands from T_g -+ this) when no scenario is given (with one: the
+    # scenario's sensor_noise_std_K); 1 mK = the noise of every shipped scenario [read-only]
+    t_g_noise_std_K: 0.001
     # wall s to wait for the tick's sensors and LLRF report before answering it without a planner
     # step (a dropout: the last decision and commands are held)
     planner_wait_s: 1.0

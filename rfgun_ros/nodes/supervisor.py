@@ -118,6 +118,10 @@ class Supervisor(ParamNode):
                                  read_only=True),
         "model_params_file": Param("", "plant parameter YAML of the planner's model ('' = the scenario's, or the "
                                    "nominal one; the MPC's model_params_file)", read_only=True),
+        "t_g_noise_std_K": Param(0.001, "K: standard deviation of the T_g sensor's noise, used by the recovery "
+                                 "planner's hot-edge ramp (its glide starts only if it lands from T_g -+ this) "
+                                 "when no scenario is given (with one: the scenario's sensor_noise_std_K); "
+                                 "1 mK = the noise of every shipped scenario", nonneg, read_only=True),
         "planner_wait_s": Param(1.0, "wall s to wait for the tick's sensors and LLRF report before answering it "
                                 "without a planner step (a dropout: the last decision and commands are held)",
                                 positive),
@@ -751,8 +755,8 @@ class Supervisor(ParamNode):
             return
         from rfgun_ros.model.parameters import load_plant_params
         from rfgun_ros.model.rf_state import load_rf_params
-        from rfgun_ros.planning.restart import RampRestart
-        from rfgun_ros.supervision.operating import GraphPlanner
+        from rfgun_ros.planning.restart import PausingRamp
+        from rfgun_ros.supervision.operating import GraphPlanner, edge_ramp_config
         if self.p("model_params_file"):
             params = load_plant_params(self.p("model_params_file"))
         elif self.scenario is not None:
@@ -761,8 +765,9 @@ class Supervisor(ParamNode):
             params = load_nominal()
         if self.scenario is not None:
             self.planner = make_planner(self.scenario, params, run_mpc=False)
-        else:
-            self.planner = GraphPlanner(params, run_mpc=False, restart=RampRestart(0.0, load_rf_params().ramp_s))
+        else:   # a plant without a scenario: make_planner's default (the hot-edge ramp) from the parameters
+            self.planner = GraphPlanner(params, run_mpc=False, restart=PausingRamp(load_rf_params().ramp_s),
+                                        config=edge_ramp_config(sigma_K=self.p("t_g_noise_std_K")))
 
     def _on_llrf(self, msg) -> None:
         v = topics.joint_value(msg, topics.CAVITY_POWER_JOINT)

@@ -1,7 +1,8 @@
 """Supervisor ``setpoint_ahead`` (lockstep, msg_conventions.md step 2): the set point of t_k+1 is
 published as soon as t_k's is, with the value and stamp it would have had at /clock t_k+1, one
 per tick and none after the scenario's last tick. In-process nodes (no DDS traffic needed): /clock
-is fed to the callback, the published set points are captured."""
+is fed to the callback, the published set points are captured. And the planner an operating
+supervisor node builds (in-process node, no DDS traffic)."""
 from __future__ import annotations
 
 import pytest
@@ -81,3 +82,35 @@ def test_setpoint_of_the_next_tick_goes_out_with_this_one(tmp_path):
     assert on == off
     values = [v for _t, v, _w in on]
     assert values[9] == 61.35 and values[-1] > values[11] > values[10] > 61.35   # ramped
+
+
+@pytest.mark.parametrize("with_scenario", [True, False])
+def test_operating_supervisor_plans_with_the_hot_edge_ramp(tmp_path, with_scenario):
+    """The supervisor node's planner (``operating_modes``) is make_planner's default, the hot-edge
+    ramp with the pausing field ramp: with a scenario its glide's state spread is the scenario's
+    sensor noise, without one (a real plant) the node's ``t_g_noise_std_K``."""
+    import rclpy
+
+    from rfgun_ros.model.rf_state import load_rf_params
+    from rfgun_ros.nodes.supervisor import Supervisor
+    from rfgun_ros.planning.restart import PausingRamp
+    from rfgun_ros.scenario import load_scenario
+    from rfgun_ros.supervision.operating import edge_ramp_config
+    scn = _scenario(tmp_path)
+    args = ["--ros-args", "-p", "operating_modes:=true",
+            "-p", "t_g_noise_std_K:=0.0025"]
+    if with_scenario:
+        args += ["-p", f"scenario:={scn}"]
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = Supervisor()
+        pl = node.planner
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    sigma = load_scenario(scn).sensor_noise_std_K if with_scenario else 0.0025
+    assert sigma != 0.0025 or not with_scenario      # (the two sources can be told apart)
+    assert pl.cfg == edge_ramp_config(sigma_K=sigma)
+    assert isinstance(pl.restart, PausingRamp) and pl.restart.ramp_s == load_rf_params().ramp_s
