@@ -218,14 +218,23 @@ RECOVERY_BEGIN = "<!-- begin: rfgun results --recovery -->"
 RECOVERY_END = "<!-- end: rfgun results --recovery -->"
 
 
-def recovery_section(md_path: Path) -> str:
-    """The marked recovery section of ``md_path`` (with its markers), or '' if absent."""
+def recovery_section(md_path: Path, with_notes: bool = False) -> str:
+    """The marked recovery section of ``md_path`` (with its markers), or '' if absent.
+    ``with_notes``: and the hand-written notes after its end marker, up to the next heading or
+    plot (what ``rfgun results`` keeps when it rewrites the operation table; ``rfgun results
+    --recovery`` replaces only the marked part)."""
     try:
         text = Path(md_path).read_text(encoding="utf-8")
     except OSError:
         return ""
     i, j = text.find(RECOVERY_BEGIN), text.find(RECOVERY_END)
-    return text[i:j + len(RECOVERY_END)] if 0 <= i < j else ""
+    if not 0 <= i < j:
+        return ""
+    end = j + len(RECOVERY_END)
+    if with_notes:
+        stops = [k for k in (text.find("\n## ", end), text.find("\n![", end)) if k >= 0]
+        end = min(stops) if stops else len(text)
+    return text[i:end].rstrip()
 
 
 def write_recovery_section(md_path: Path, body: str) -> None:
@@ -308,7 +317,7 @@ def write_results(results: list[RunResult], md_path: Path, img_dir: Path, comman
                   "RMS and peak of this run against the table this file held before it (issue #11: the five",
                   "operation scenarios keep their figures within 10 % with the supervisor's set point ramp, the",
                   "heater as an actuator and the resonance parameter in the loop).", ""] + cmp + [""]
-    kept = recovery_section(md_path)
+    kept = recovery_section(md_path, with_notes=True)
     if kept:
         parts += [kept, ""]
     rf = [rf_heating_rate_mK_s(load_scenario(r.source or r.scenario)) for r in results if r.scenario == "rf_step"][:1]

@@ -67,6 +67,14 @@ def test_results_file_keeps_and_replaces_only_the_recovery_section(tmp_path):
     assert text.count(RECOVERY_BEGIN) == 1 and text.count(RECOVERY_END) == 1
     assert "second" in text and "first" not in text and text.startswith("# Closed-loop results")
     assert recovery_section(md).startswith(RECOVERY_BEGIN) and "second" in recovery_section(md)
+    # notes written after the end marker: kept by the operation table's rewrite (with_notes) up to
+    # the next heading, left alone by the recovery table's
+    md.write_text(text.rstrip() + "\n\n**A note** on the table.\n\n## Next section\n", encoding="utf-8")
+    kept = recovery_section(md, with_notes=True)
+    assert kept.startswith(RECOVERY_BEGIN) and kept.endswith("**A note** on the table.") and "Next" not in kept
+    write_recovery_section(md, "## RF trips\n\nthird")
+    text = md.read_text(encoding="utf-8")
+    assert "third" in text and "**A note** on the table." in text and "## Next section" in text
 
 
 def test_with_the_tracker_the_planner_resonance_follows_the_tracker_set_point():
