@@ -78,6 +78,24 @@ def cmd_monitor(seconds: float, names, until_eof: bool = False) -> dict:
     for pv in pvs:
         if not pv.wait_for_connection(timeout=CONNECT_S):
             raise SystemExit(f"{pv.pvname}: not connected within {CONNECT_S} s")
+    # READY only once every subscription delivered its first value: pyepics marks a PV connected
+    # before its connection callback creates the subscription, and in two suite runs one of five
+    # PVs of this client never got a callback at all (its subscription not made). Asking again is
+    # a no-op for a PV that has one (PV.auto_monitor's setter keeps a subscription of the same mask).
+    end = time.monotonic() + CONNECT_S
+    asked = time.monotonic()
+    while True:
+        with lock:
+            waiting = [pv for pv in pvs if not events[pv.pvname]]
+        if not waiting:
+            break
+        if time.monotonic() > end:
+            raise SystemExit(f"no first monitor value within {CONNECT_S} s: {[pv.pvname for pv in waiting]}")
+        if time.monotonic() - asked > 2.0:
+            for pv in waiting:
+                pv.auto_monitor = True
+            asked = time.monotonic()
+        time.sleep(0.02)
     print("READY", flush=True)
     end = time.monotonic() + seconds
     while time.monotonic() < end:
