@@ -755,8 +755,7 @@ class Supervisor(ParamNode):
             return
         from rfgun_ros.model.parameters import load_plant_params
         from rfgun_ros.model.rf_state import load_rf_params
-        from rfgun_ros.planning.restart import PausingRamp
-        from rfgun_ros.supervision.operating import GraphPlanner, edge_ramp_config
+        from rfgun_ros.supervision.operating import planner_for_plant
         if self.p("model_params_file"):
             params = load_plant_params(self.p("model_params_file"))
         elif self.scenario is not None:
@@ -765,9 +764,9 @@ class Supervisor(ParamNode):
             params = load_nominal()
         if self.scenario is not None:
             self.planner = make_planner(self.scenario, params, run_mpc=False)
-        else:   # a plant without a scenario: make_planner's default (the hot-edge ramp) from the parameters
-            self.planner = GraphPlanner(params, run_mpc=False, restart=PausingRamp(load_rf_params().ramp_s),
-                                        config=edge_ramp_config(sigma_K=self.p("t_g_noise_std_K")))
+        else:   # a plant without a scenario: the same planner from the node's parameters
+            self.planner = planner_for_plant(params, ramp_s=load_rf_params().ramp_s,
+                                             sensor_noise_std_K=self.p("t_g_noise_std_K"), run_mpc=False)
 
     def _on_llrf(self, msg) -> None:
         v = topics.joint_value(msg, topics.CAVITY_POWER_JOINT)

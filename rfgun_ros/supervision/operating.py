@@ -187,14 +187,24 @@ def make_planner(scenario, params=None, *, run_mpc: bool = True, pausing_ramp: b
     trips the RF a second time in 2, 2 and 10 of 30. The warm restarts and the start-up do not
     change: the warm plan comes first, and the option acts only during a field ramp that starts
     outside the capture range."""
+    return planner_for_plant(params or scenario.model_params(), ramp_s=scenario.rf_interlock.ramp_s,
+                             sensor_noise_std_K=scenario.sensor_noise_std_K, period_s=scenario.control_period_s,
+                             run_mpc=run_mpc, pausing_ramp=pausing_ramp, config=config, edge_ramp=edge_ramp)
+
+
+def planner_for_plant(params, *, ramp_s: float, sensor_noise_std_K: float, period_s: float = 1.0,
+                      run_mpc: bool = True, pausing_ramp: bool = False, config=None,
+                      edge_ramp: bool = True) -> GraphPlanner:
+    """:func:`make_planner` without a scenario (a real plant: the supervisor node's parameters):
+    ``params`` the controller's model, ``ramp_s`` the interlock's field ramp (s),
+    ``sensor_noise_std_K`` the T_g sensor's noise (K; the edge ramp's glide test), ``period_s`` the
+    control period (s); the options as there."""
     from rfgun_ros.planning.restart import PausingRamp, RampRestart
     if edge_ramp:
-        config = edge_ramp_config(config, sigma_K=scenario.sensor_noise_std_K)
+        config = edge_ramp_config(config, sigma_K=sensor_noise_std_K)
         pausing_ramp = True
-    p = params or scenario.model_params()
-    ramp_s = scenario.rf_interlock.ramp_s
     restart = PausingRamp(ramp_s) if pausing_ramp else RampRestart(0.0, ramp_s)
-    return GraphPlanner(p, run_mpc=run_mpc, restart=restart, period_s=scenario.control_period_s, config=config)
+    return GraphPlanner(params, run_mpc=run_mpc, restart=restart, period_s=period_s, config=config)
 
 
 def run_graph_twin(scenario, params=None, **planner_kw):
@@ -208,4 +218,4 @@ def run_graph_twin(scenario, params=None, **planner_kw):
 
 
 __all__ = ["CAPTURE_MARGIN_K", "GraphPlanner", "GraphTwin", "PLANNER_MODE_NAMES", "SUPERVISOR_MODES",
-           "edge_ramp_config", "effective_mode", "graph_decide_mode", "make_planner", "rf_status", "run_graph_twin", "shift_heater_disturbance"]
+           "edge_ramp_config", "effective_mode", "graph_decide_mode", "make_planner", "planner_for_plant", "rf_status", "run_graph_twin", "shift_heater_disturbance"]
