@@ -248,6 +248,8 @@ class RecoveryPlanner:
         self._ride_floor = math.nan
         self._ride_done = False
         self._p_for_tick = self._p_cav_tick = math.nan
+        self._rf_prev: tuple[Estimate, float] | None = None   # last tick's estimate and LLRF cavity power
+        self._t_g_rf = math.nan                         # T_g(t_k) from the LLRF's powers (:meth:`_rf_gun_temperature`)
         self._track: RampTrackingLaw | None = None     # the warm-restart plan of this restart (or None)
         self._track_s = 0.0                             # held ramp time of this tick (s)
         self._track_checked = False                     # the warm condition was decided for this restart
@@ -265,6 +267,9 @@ class RecoveryPlanner:
             rf = RfStatus(on, 1.0 if on else 0.0, "on" if on else "off")
         est = self.estimator.update(m)
         self.last_estimate = est
+        # T_g from the LLRF's powers, used by the hot-edge ramp's glide start (only during the field ramp)
+        self._t_g_rf = self._rf_gun_temperature(m) if rf.state == "restarting" else math.nan
+        self._rf_prev = (est, m.p_cav_W)
         self._t_now = m.t_s
         if rf.state == "off":
             self._rf_end_t = math.inf                # the RF-off interval has not ended
@@ -379,9 +384,16 @@ class RecoveryPlanner:
             # riding the hot edge: leave it for the glide on the first tick whose prediction (the
             # pausing ramp along the predicted T_g, no unheld tick at full field) lands
             info.predictions = 1
+            # the glide's start is decided on T_g from the LLRF's powers where known (on the hot edge the
+            # field the ramp reaches is set by T_g, and the thermometer's noise is amplified ~30 times by
+            # the end of the ramp); its uncertainty is then the thermometers' noise through one tick of
+            # eq. (6) (:meth:`_rf_gun_temperature`)
+            sig = cfg.glide_state_sigma_K
+            if math.isfinite(self._t_g_rf):
+                est = dataclasses.replace(est, x=(self._t_g_rf,) + tuple(est.x[1:]))
+                sig *= self.params.k_pipe_gun_W_K * self.period_s / self.params.gun_heat_capacity_J_K
             glide = GlideLaw(self._make_law(cfg.land.tau_g_s, cfg.land.tau_1_s, cfg.land_floor_offset_K))
             ok = math.isfinite(self.predict_landing(est, f, glide))
-            sig = cfg.glide_state_sigma_K
             for d in ((-sig, sig) if ok and sig > 0.0 else ()):
                 x = list(est.x)
                 x[0] += d
@@ -600,6 +612,32 @@ class RecoveryPlanner:
         p = self.params
         return self.restart.held(field, t_g - self.t_res, detuning_coeff_per_K=p.detuning_coeff_per_K,
                                  forward_power_W=p.forward_power_W, klystron_max_power_W=p.klystron_max_power_W)
+
+    def _rf_gun_temperature(self, m) -> float:
+        """T_g(t_k) (degC) from the LLRF's powers, NaN where they do not give it.
+
+        The LLRF's cavity power of the last tick is its average forward power over 1 + tan^2 psi at
+        T_g(t_k-1) (eqs. (18), (19)), and this tick's measurement reports that forward power
+        (``p_for_W``, over [t_k-1, t_k)): |T_g(t_k-1) - T_res| = sqrt(P_for / P_cav - 1) / |alpha|,
+        free of the thermometer's noise (the sign from the thermometer: meant for the hot edge,
+        tens of mK from the resonance). One tick of the model (the applied valve and heater, that
+        forward power, the last tick's estimate of the water) brings it to t_k; the thermometers'
+        noise enters only through the water's k_cg (T_g - T_1) over that tick (eq. (6))."""
+        if self._rf_prev is None:
+            return math.nan
+        est0, p_cav0 = self._rf_prev
+        p_for0 = m.p_for_W
+        if not (math.isfinite(p_cav0) and math.isfinite(p_for0) and p_cav0 > 0.0 and p_for0 >= p_cav0):
+            return math.nan
+        dev0 = math.sqrt(p_for0 / p_cav0 - 1.0) / abs(self.params.detuning_coeff_per_K)
+        if est0.x[0] < self.t_res:
+            dev0 = -dev0
+        pr = self.predictor
+        pr.start(dataclasses.replace(est0, x=(self.t_res + dev0,) + tuple(est0.x[1:])))
+        v = m.valve_applied if math.isfinite(m.valve_applied) else est0.valve
+        h = m.heater if math.isfinite(m.heater) else est0.heater
+        pr.step_power(v, h, p_for0)
+        return float(pr.x[0])
 
     def _make_law(self, tau_g_s: float, tau_1_s: float, floor_offset_K: float) -> LandingLaw:
         cfg = self.cfg

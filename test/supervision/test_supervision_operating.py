@@ -236,3 +236,43 @@ def test_default_edge_ramp_lands_a_seed_that_trips_with_the_planner_before():
         out[name] = (trips, recovery_time_s(lg.t_s, lg.t_g_true, float(lg.t_res[-1]), 70.0))
     assert out["before"][0] >= 1
     assert out["default"][0] == 0 and out["default"][1] <= out["before"][1] and out["default"][1] < 740.0
+
+
+def test_glide_start_on_the_llrf_powers_no_second_trip_after_100_s_of_rf_off():
+    """Seeds 24 and 57 of the 100 s RF-off sweep (docs/recovery.md "Robustness", "The glide's start
+    on the LLRF's powers"): with the glide started on the thermometer's T_g (noise 1 mK, amplified
+    ~30 times by the end of the ramp) the gun fell off the cold edge at f ~ 0.97 and the ride ended
+    on the full-field hot edge: a second trip. T_g from the LLRF's powers (|T_g - T_res| =
+    sqrt(P_for / P_cav - 1) / |alpha| at the last tick, eqs. (18), (19), one tick of the model on) is
+    far more accurate than the thermometer on the hot edge, and with it the RF stays on after its
+    restart and the gun is back inside +-10 mK for good."""
+    from rfgun_ros.model.rf_state import STATE_CODES
+    from rfgun_ros.planning import planner as planner_mod
+    from rfgun_ros.planning.rig import recovery_time_s
+    from rfgun_ros.supervision.operating import run_graph_twin
+    for seed in (24, 57):
+        sc = scenario_from_mapping({"format": "rfgun_ros/scenario/1", "name": f"seed{seed}", "duration_s": 1100,
+                                    "control_period_s": 1.0, "seed": seed, "llrf_model": "amplitude_loop",
+                                    "sensor_noise_std_K": 0.001, "rf_off": [[55.0, 155.0]]})
+        err_rf, err_th = [], []
+        orig = planner_mod.RecoveryPlanner.update
+
+        def update(self, m, rf=None, _orig=orig):
+            out = _orig(self, m, rf)
+            if rf is not None and rf.state == "restarting" and m.t_g_true - self.t_res > 0.030:
+                err_rf.append(getattr(self, "_t_g_rf", math.nan) - m.t_g_true)    # on the hot edge
+                err_th.append(m.t_g - m.t_g_true)
+            return out
+
+        planner_mod.RecoveryPlanner.update = update
+        try:
+            lg, _twin = run_graph_twin(sc)
+        finally:
+            planner_mod.RecoveryPlanner.update = orig
+        code = lg.rf_state_code
+        k3 = int(np.argmax(code == STATE_CODES["restarting"]))
+        assert not np.any(code[k3:] == STATE_CODES["tripped"]), seed     # no second trip
+        assert code[-1] == STATE_CODES["on"]
+        assert math.isfinite(recovery_time_s(lg.t_s, lg.t_g_true, float(lg.t_res[-1]), 155.0))
+        rms_rf, rms_th = float(np.sqrt(np.mean(np.square(err_rf)))), float(np.sqrt(np.mean(np.square(err_th))))
+        assert len(err_rf) > 10 and rms_rf < 0.2 * rms_th, (seed, rms_rf, rms_th)
