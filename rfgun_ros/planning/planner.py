@@ -678,7 +678,8 @@ class RecoveryPlanner:
                     # the tick's RF heat is the LLRF's report (R_L/R_sh) P_cav (eq. (19)): its forward power
                     # at the predictor's T_g, which divides it by 1 + tan^2 psi(T_g) again
                     tp0 = self.params.detuning_coeff_per_K * (x[0] - self.t_res)
-                    p_tick, f_end, unheld = self._p_cav_tick * (1.0 + tp0 * tp0), field, False
+                    # the report is the set point of the tick's last pulse; the next tick starts one held pulse on
+                    p_tick, f_end, unheld = self._p_cav_tick * (1.0 + tp0 * tp0), self._next_pulse_field(field, tp0), False
                     p_loop = min(field * field * self.params.forward_power_W * (1.0 + tp0 * tp0),
                                  self.params.klystron_max_power_W)     # ~ the loop's power at the last pulse
                 else:
@@ -748,6 +749,20 @@ class RecoveryPlanner:
                 break                        # inside for hold_s: back for good (the law holds it there)
             near = near or abs(dev) < 0.05
         return (last_out + 1) * self.period_s if last_out < cfg.horizon_s - cfg.hold_s else math.inf
+
+    def _next_pulse_field(self, field: float, tan_psi: float) -> float:
+        """The field fraction of the next tick's first pulse from the LLRF's report ``field``, the set
+        point of this tick's *last* pulse (:class:`~rfgun_ros.model.rf_state.RfStateMachine`): if that
+        pulse was held, f^2 P_0 (1 + tan^2 psi) <= P_max (eqs. (15), (18), ``tan_psi`` at the tick's
+        T_g), the ramp advanced by its length / ramp_s after it (:meth:`_tick_pulses` returns the field
+        in this sense)."""
+        p = self.params
+        ramp_s = float(getattr(self.restart, "ramp_s", 0.0) or 0.0)
+        if field >= 1.0 or ramp_s <= 0.0 or \
+                field * field * p.forward_power_W * (1.0 + tan_psi * tan_psi) > p.klystron_max_power_W:
+            return field
+        n = max(1, int(round(self.period_s * p.rf_repetition_Hz)))
+        return min(1.0, field + self.period_s / n / ramp_s)
 
     def _tick_pulses(self, field: float, t_g: float, p_loop: float) -> tuple[float, float, bool, float]:
         """One tick of the RF state machine's ramp at the gun temperature ``t_g`` (degC, held over the

@@ -276,3 +276,33 @@ def test_glide_start_on_the_llrf_powers_no_second_trip_after_100_s_of_rf_off():
         assert math.isfinite(recovery_time_s(lg.t_s, lg.t_g_true, float(lg.t_res[-1]), 155.0))
         rms_rf, rms_th = float(np.sqrt(np.mean(np.square(err_rf)))), float(np.sqrt(np.mean(np.square(err_th))))
         assert len(err_rf) > 10 and rms_rf < 0.2 * rms_th, (seed, rms_rf, rms_th)
+
+
+def test_prediction_starts_the_next_tick_one_held_pulse_after_the_llrfs_report():
+    """The LLRF reports the set point of the tick's last pulse; a held last pulse advances the ramp after
+    it, so the next tick's first pulse is one pulse of ramp on (docs/recovery.md "Robustness", "The
+    field of the LLRF's report"): the prediction's first tick starts there (``_next_pulse_field``), as
+    the RF state machine does; an unheld last pulse (the ramp paused at the capture edge) does not."""
+    from rfgun_ros.loop import LlrfRunner
+    from rfgun_ros.model.rf_state import RESTARTING
+    from rfgun_ros.supervision.operating import make_planner
+    sc = scenario_from_mapping({"format": "rfgun_ros/scenario/1", "name": "ramp", "duration_s": 60,
+                                "control_period_s": 1.0, "llrf_model": "amplitude_loop",
+                                "sensor_noise_std_K": 0.0, "rf_off": [[0.0, 1.0]]})
+    pl = make_planner(sc)
+    t_res = sc.true_params().resonance_temperature_degC
+    advanced = paused = 0
+    for dev_K, f0 in ((0.0, 0.2), (0.09, 0.55), (0.0697, 0.66), (0.036, 0.98), (0.045, 0.98), (-0.05, 0.6),
+                      (0.0, 0.97)):
+        llrf = LlrfRunner(sc, initial_rf_state=RESTARTING)
+        llrf.rf._ramp_done_s = f0 * sc.rf_interlock.ramp_s
+        llrf.llrf.power_W = min(f0 * f0 * PARAMS.forward_power_W * (1.0 + (26.0 * dev_K) ** 2),
+                                PARAMS.klystron_max_power_W)
+        llrf.tick(100.0, t_res + dev_K)
+        report = llrf.last.field_fraction
+        next_pulse = 1.0 if llrf.rf.state == "on" else min(llrf.rf._ramp_done_s / sc.rf_interlock.ramp_s, 1.0)
+        f = pl._next_pulse_field(report, PARAMS.detuning_coeff_per_K * dev_K)
+        assert f == pytest.approx(next_pulse, abs=1e-9), (dev_K, f0)
+        advanced += next_pulse > report
+        paused += next_pulse == report < 1.0
+    assert advanced >= 2 and paused >= 1
