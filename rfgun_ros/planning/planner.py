@@ -679,7 +679,8 @@ class RecoveryPlanner:
                     # at the predictor's T_g, which divides it by 1 + tan^2 psi(T_g) again
                     tp0 = self.params.detuning_coeff_per_K * (x[0] - self.t_res)
                     # the report is the set point of the tick's last pulse; the next tick starts one held pulse on
-                    p_tick, f_end, unheld = self._p_cav_tick * (1.0 + tp0 * tp0), self._next_pulse_field(field, tp0), False
+                    p_tick, unheld = self._p_cav_tick * (1.0 + tp0 * tp0), False
+                    f_end = self._next_pulse_field(field, tp0)
                     p_loop = min(field * field * self.params.forward_power_W * (1.0 + tp0 * tp0),
                                  self.params.klystron_max_power_W)     # ~ the loop's power at the last pulse
                 else:
