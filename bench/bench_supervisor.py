@@ -7,7 +7,11 @@ Two clocks: wall (``perf_counter``, what a tick's deadline sees, including preem
 jobs on a loaded machine) and the thread's CPU time (``thread_time``, the work of the step itself;
 on the shared 2-core machine the robust figure).
 
-    .venv/bin/python bench/bench_supervisor.py [--trip-s 1.0] [--after-s 1300]
+    .venv/bin/python bench/bench_supervisor.py [--trip-s 1.0] [--after-s 1300] [--rig]
+
+Default: the supervisor's planner as the node graph runs it (``make_planner``: the hot-edge ramp,
+the pausing field ramp) in the graph twin (the LLRF's RF state machine pulse by pulse); ``--rig``:
+the plain ``RecoveryPlanner`` on the planning rig (the figures before the hot-edge ramp).
 """
 from __future__ import annotations
 
@@ -61,18 +65,59 @@ def _line(name: str, arr_ms: np.ndarray) -> str:
             f"max {arr_ms.max():8.3f} ms")
 
 
+def _graph_run(trip_s: float, after_s: float):
+    """The graph's planner (make_planner's default) in the graph twin: per step wall and CPU (s),
+    the modes, the MPC's own step in operation (wall, CPU; s)."""
+    from rfgun_ros.loop import run_closed_loop
+    from rfgun_ros.scenario import scenario_from_mapping
+    from rfgun_ros.supervision.operating import GraphTwin, make_planner
+    trip_at = 300.0
+    sc = scenario_from_mapping({"format": "rfgun_ros/scenario/1", "name": "bench", "control_period_s": 1.0,
+                                "duration_s": int(trip_at + trip_s + after_s), "seed": 1,
+                                "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
+                                "rf_off": [[trip_at, trip_at + trip_s]]}, where="bench_supervisor")
+    pl = make_planner(sc)
+    wall, cpu, modes, mpc_wall, mpc_cpu = [], [], [], [], []
+    plan, mpc_update = pl.update, pl.mpc.update
+
+    def timed_mpc(meas):
+        c0 = time.thread_time()
+        v = mpc_update(meas)
+        mpc_cpu.append(time.thread_time() - c0)
+        mpc_wall.append(pl.mpc.last_info.step_time_s)
+        return v
+
+    def timed(m, rf=None):
+        w0, c0 = time.perf_counter(), time.thread_time()
+        out = plan(m, rf)
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - w0)
+        modes.append(pl.mode)
+        return out
+
+    pl.update, pl.mpc.update = timed, timed_mpc
+    run_closed_loop(sc, GraphTwin(pl))
+    return np.array(wall), np.array(cpu), np.array(modes), np.array(mpc_wall), np.array(mpc_cpu)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trip-s", type=float, default=1.0, help="RF-off interval, s")
     ap.add_argument("--after-s", type=float, default=1300.0, help="simulated time after it, s")
+    ap.add_argument("--rig", action="store_true", help="the plain RecoveryPlanner on the planning rig instead")
     a = ap.parse_args()
-    pl = _Timed(load_nominal())
-    lg = run_rig(Case("bench", a.trip_s, trip_at_s=300.0, after_s=a.after_s), pl)
-    modes = np.array(lg.mode)
+    if a.rig:
+        pl = _Timed(load_nominal())
+        lg = run_rig(Case("bench", a.trip_s, trip_at_s=300.0, after_s=a.after_s), pl)
+        modes = np.array(lg.mode)
+        wall, cpu = lg.step_time_s * 1e3, np.array(pl.cpu_s) * 1e3
+        mpc_wall, mpc_cpu = np.array(pl.mpc_wall_s) * 1e3, np.array(pl.mpc_cpu_s) * 1e3
+    else:
+        w, c, modes, mw, mc = _graph_run(a.trip_s, a.after_s)
+        wall, cpu, mpc_wall, mpc_cpu = w * 1e3, c * 1e3, mw * 1e3, mc * 1e3
+    print("planner: " + ("RecoveryPlanner on the rig (--rig)" if a.rig else
+                         "the graph's (make_planner: hot-edge ramp) in the graph twin"))
     op_mask, rec_mask = modes == OPERATION, modes != OPERATION
-    wall = lg.step_time_s * 1e3
-    cpu = np.array(pl.cpu_s) * 1e3
-    mpc_wall, mpc_cpu = np.array(pl.mpc_wall_s) * 1e3, np.array(pl.mpc_cpu_s) * 1e3
     print(f"ticks: {len(wall)} ({op_mask.sum()} operation, {rec_mask.sum()} standby/recovery)")
     for clock, st, mpc in (("wall", wall, mpc_wall), ("CPU", cpu, mpc_cpu)):
         print(_line(f"planner, recovery/standby ({clock})", st[rec_mask]))
