@@ -727,6 +727,7 @@ class Supervisor(ParamNode):
         self.plan_wait: tuple[int, float] | None = None         # (t_ns, wall deadline): waiting for inputs
         self.plan_data: dict[int, dict] = {}
         self.planner_fresh = True         # reset the planner at its next step (start; after MANUAL/HOLD)
+        self.plan_p_for = math.nan        # W: the LLRF's forward power of the last planned tick
         self.heater_fresh = True
         self.manual_heater_target: float | None = None
         self.heater_sent: tuple[int, float] | None = None      # (t_ns, heater) answered
@@ -864,9 +865,14 @@ class Supervisor(ParamNode):
             if self.llrf_lost and "rf_state" not in d["_keys"]:
                 self.llrf_lost_ticks += 1
                 d = {**d, "p_for": 0.0, "p_cav": 0.0, "rf_code": nan, "field": nan}
+            # p_for_W as loop.Measurement defines it, the average over [t_k-1, t_k): the LLRF's answer of
+            # the tick before (this tick's answer on /rfgun/llrf/forward_power comes with this tick's
+            # cavity power; the planner's T_g from the LLRF's powers pairs the last tick's of both)
+            p_for_before = nan if self.planner_fresh else self.plan_p_for
+            self.plan_p_for = d["p_for"]
             m = Measurement(t_s=t_ns * 1e-9, t_g=d["t_g"], t_1=d["t_1"], t_2=nan, t_3=d["t_3"], t_4=d["t_4"],
                             t_cw=d["t_cw"], setpoint=self.ramp.value, valve_applied=d.get("valve_applied", nan),
-                            heater=d.get("heater", nan), pump=d.get("pump", nan), p_for_W=d["p_for"],
+                            heater=d.get("heater", nan), pump=d.get("pump", nan), p_for_W=p_for_before,
                             t_g_true=nan, p_cav_W=d["p_cav"],
                             rf_state_code=int(d["rf_code"]) if math.isfinite(d["rf_code"]) else -1,
                             field_fraction=d["field"])

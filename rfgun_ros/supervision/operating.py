@@ -104,23 +104,9 @@ class GraphPlanner(RecoveryPlanner):
         self.run_mpc = run_mpc
         self._readback_heater = math.nan
         self._mpc_cmd = math.nan
-        self._llrf_p_for = math.nan
         super().__init__(params, **kw)
 
-    def reset(self, valve: float, heater: float | None = None) -> None:
-        self._llrf_p_for = math.nan
-        super().reset(valve, heater)
-
     def update(self, m, rf: RfStatus | None = None) -> tuple[float, float]:
-        if not self.run_mpc:
-            # in the supervisor node the measurement's forward power is the LLRF's answer of *this* tick
-            # (/rfgun/llrf/forward_power, with the cavity power); the planner reads p_for_W as
-            # loop.Measurement defines it, the average over [t_k-1, t_k) (the last tick's answer), as the
-            # twin's plant reports it (the glide start's T_g from the LLRF's powers pairs it with the
-            # last tick's cavity power)
-            p_now = m.p_for_W
-            m = dataclasses.replace(m, p_for_W=self._llrf_p_for)
-            self._llrf_p_for = p_now
         valve, heater = super().update(m, rf)
         if self.mode == OPERATION and self.run_mpc:
             valve = self._mpc_cmd
