@@ -590,7 +590,16 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
     def ours(self, t_ns: int) -> bool:
         """This tick is ours to answer: its set point names this node, or no commander (a set point
         source that does not manage the controllers). Sampled: the latest set point's."""
-        named = self.named.get(t_ns) if not self.sampled else (self.named[max(self.named)] if self.named else None)
+        if self.sampled:
+            named = self.named[max(self.named)] if self.named else None
+        else:
+            named = self.named.get(t_ns)
+            if named is None and self.named and t_ns < min(self.named):
+                # a tick older than the set points kept (the last 8): its commander is forgotten, and
+                # it is stale -- an inactive controller's backlog completing after the switch to it
+                # (measured: tick 1147 completed after the supervisor activated the MPC at 1156,
+                # and the MPC handed over from that old state)
+                return False
         return named is None or named not in topics.COMMANDERS or named == self.get_name()
 
     def _handle(self, t_ns: int, res, key: str = "") -> None:

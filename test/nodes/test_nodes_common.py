@@ -122,3 +122,27 @@ def test_nodes_load_the_shipped_dds_profile_unless_one_is_set():
     env = {DDS_PROFILE_VAR: "/etc/facility/dds.xml"}
     use_dds_profile(env)
     assert env == {DDS_PROFILE_VAR: "/etc/facility/dds.xml"}
+
+
+def test_a_tick_older_than_the_kept_set_points_is_not_ours():
+    """``ControllerNode.ours`` (lockstep): a tick whose set point named this node, or named no
+    commander, is ours; one named for another commander is not; and one older than every set point
+    still kept (the last 8) is stale, not ours -- an inactive MPC's backlog that completes after the
+    supervisor switched to it must not become its first active tick (it handed over from a state 9
+    ticks old once, on a loaded host)."""
+    from types import SimpleNamespace
+
+    from rfgun_ros import topics
+    from rfgun_ros.nodes.common import ControllerNode
+    S = 1_000_000_000
+    me = "mpc_controller"
+    other = next(c for c in topics.COMMANDERS if c != me)
+    node = SimpleNamespace(sampled=False, get_name=lambda: me,
+                           named={k * S: (other if k < 1156 else me) for k in range(1149, 1157)})
+    assert ControllerNode.ours(node, 1156 * S)
+    assert not ControllerNode.ours(node, 1150 * S)
+    assert not ControllerNode.ours(node, 1147 * S)           # forgotten: stale
+    node.named = {1156 * S: me}
+    assert ControllerNode.ours(node, 1157 * S)               # newer than every kept one (not yet seen)
+    node.named = {}
+    assert ControllerNode.ours(node, 3 * S)                  # no set point source that names commanders
