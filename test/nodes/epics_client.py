@@ -80,8 +80,8 @@ def cmd_monitor(seconds: float, names, until_eof: bool = False) -> dict:
             raise SystemExit(f"{pv.pvname}: not connected within {CONNECT_S} s")
     # READY only once every subscription delivered its first value: pyepics marks a PV connected
     # before its connection callback creates the subscription, and in two suite runs one of five
-    # PVs of this client never got a callback at all (its subscription not made). Asking again is
-    # a no-op for a PV that has one (PV.auto_monitor's setter keeps a subscription of the same mask).
+    # PVs of this client never got a callback at all, and asking pyepics for the subscription again
+    # did not help either (a third run): that PV gets a new channel.
     end = time.monotonic() + CONNECT_S
     asked = time.monotonic()
     while True:
@@ -92,8 +92,17 @@ def cmd_monitor(seconds: float, names, until_eof: bool = False) -> dict:
         if time.monotonic() > end:
             raise SystemExit(f"no first monitor value within {CONNECT_S} s: {[pv.pvname for pv in waiting]}")
         if time.monotonic() - asked > 2.0:
+            # a new channel for each (the subscription of the old one was made, by the evidence of a
+            # suite run, but its events never came): cleared and created again
             for pv in waiting:
-                pv.auto_monitor = True
+                chid = pv.chid
+                pv.disconnect()
+                ca.clear_channel(chid)
+                new = epics.PV(pv.pvname, form="time", auto_monitor=True, callback=cb)
+                if not new.wait_for_connection(timeout=CONNECT_S):
+                    raise SystemExit(f"{pv.pvname}: not connected again within {CONNECT_S} s")
+                pvs[pvs.index(pv)] = new
+                print(f"{pv.pvname}: no first monitor value; a new channel", file=sys.stderr, flush=True)
             asked = time.monotonic()
         time.sleep(0.02)
     print("READY", flush=True)
