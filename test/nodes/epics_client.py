@@ -74,14 +74,16 @@ def cmd_monitor(seconds: float, names, until_eof: bool = False) -> dict:
         with lock:
             events[pvname].append([value, severity, status, t, timestamp])
 
-    pvs = [epics.PV(n, form="time", auto_monitor=True, callback=cb) for n in names]
+    def watched(name):
+        return epics.PV(name, form="time", auto_monitor=True, callback=cb)
+
+    pvs = [watched(n) for n in names]
     for pv in pvs:
         if not pv.wait_for_connection(timeout=CONNECT_S):
             raise SystemExit(f"{pv.pvname}: not connected within {CONNECT_S} s")
-    # READY only once every subscription delivered its first value: pyepics marks a PV connected
-    # before its connection callback creates the subscription, and in two suite runs one of five
-    # PVs of this client never got a callback at all, and asking pyepics for the subscription again
-    # did not help either (a third run): that PV gets a new channel.
+    # READY only once every subscription delivered its first value: in three suite runs one of five
+    # PVs of this client, connected, never got a callback (the gateway posted it 22 times; asking
+    # pyepics for the subscription again did not help, cause not traced): such a PV gets a new channel.
     end = time.monotonic() + CONNECT_S
     asked = time.monotonic()
     while True:
@@ -92,13 +94,11 @@ def cmd_monitor(seconds: float, names, until_eof: bool = False) -> dict:
         if time.monotonic() > end:
             raise SystemExit(f"no first monitor value within {CONNECT_S} s: {[pv.pvname for pv in waiting]}")
         if time.monotonic() - asked > 2.0:
-            # a new channel for each (the subscription of the old one was made, by the evidence of a
-            # suite run, but its events never came): cleared and created again
-            for pv in waiting:
+            for pv in waiting:      # the old channel cleared, a new one made
                 chid = pv.chid
                 pv.disconnect()
                 ca.clear_channel(chid)
-                new = epics.PV(pv.pvname, form="time", auto_monitor=True, callback=cb)
+                new = watched(pv.pvname)
                 if not new.wait_for_connection(timeout=CONNECT_S):
                     raise SystemExit(f"{pv.pvname}: not connected again within {CONNECT_S} s")
                 pvs[pvs.index(pv)] = new
