@@ -891,7 +891,8 @@ class ControllerNode(LifecycleNodeMixin, ParamNode):
                                                 "bad_inputs": self.bad_inputs, "stale_messages": self.stale_messages,
                                                 **({"sampled": {"revisions": self.revisions,
                                                                 "late_samples": self.late_samples,
-                                                                "stale": self.samples.stale if self.samples else {}}}
+                                                                "stale": self.samples.stale if self.samples else {},
+                                                                "stale_late": self.samples.late if self.samples else {}}}
                                                    if self.sampled else {}),
                                                 "valve_mismatch_ticks": self.valve_mon.mismatch_ticks})
 

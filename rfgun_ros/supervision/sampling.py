@@ -74,6 +74,9 @@ class LatestSamples:
         self.max_age_ns = {k: round(v * 1e9) for k, v in (max_age_s or {}).items()}
         self.history: dict[str, dict[int, dict]] = {}
         self.stale = {k: 0 for k in self.keys}     # samples taken with this key stale or never seen
+        self.late = {k: 0 for k in self.keys}      # ... of those, the ones a reading arrived for later
+        self._stale_at: dict[str, list[int]] = {k: [] for k in self.keys}   # the last stale samples' t_ns
+        self._sample_age_ns: dict[str, int] = {}   # key -> the maximum age its last stale sample used
         self.last_raw: dict = {}                   # the values of the last sample (as last_raw of the assembler)
         self.stamps: dict[str, int] = {}           # key -> stamp of the reading the last sample used
         self.fresh: frozenset[str] = frozenset()   # value names whose reading carries the sample's stamp
@@ -85,6 +88,22 @@ class LatestSamples:
         h[t_ns] = dict(values)
         while len(h) > HISTORY:
             del h[min(h)]
+        self._late(key, t_ns)
+
+    def _late(self, key: str, t_ns: int) -> None:
+        """Count as ``late`` each stale sample of ``key`` that this reading (stamped ``t_ns``) would
+        have served, had it arrived before the sample (its stamp <= the sample's time, within the
+        key's maximum age): the reading was on its way, which is load, not the age rule."""
+        past = self._stale_at.get(key)
+        if not past:
+            return
+        age = self._sample_age_ns.get(key)
+        served = [t for t in past if t_ns <= t and (age is None or t - t_ns <= age)]
+        if key in self.fresh_only:
+            served = [t for t in served if t == t_ns]
+        for t in served:
+            past.remove(t)
+        self.late[key] += len(served)
 
     def _reading(self, key: str, t_ns: int, max_age_ns: int) -> tuple[int, dict] | None:
         h = self.history.get(key)
@@ -110,6 +129,10 @@ class LatestSamples:
             if got is None:
                 if count and not (k in self.fresh_only and self._held(k, t_ns, max_age_ns)):
                     self.stale[k] += 1
+                    self._sample_age_ns[k] = self.max_age_ns.get(k, max_age_ns)
+                    past = self._stale_at.setdefault(k, [])
+                    past.append(t_ns)
+                    del past[:-HISTORY]
                 continue
             raw.update(got[1])
             stamps[k] = got[0]

@@ -25,10 +25,12 @@ def test_sampled_mpc_stamps_dropout_and_rates(tmp_path, ros_env):
       plant's 0.1 s grid), one per sample plus one per revision; the plant counted every command
       it got while running;
     - a sensor at another rate is used at its own rate: T_cw (every 5 s, max age 12.5 s) is never
-      stale after t = 0, T_1 (every 2nd tick) never either;
+      stale by the age rule after t = 0, T_1 (every 2nd tick) never either (a sample is also stale
+      when its reading is still on its way: under load; the node counts those, `stale_late`, and
+      they are not the age rule's);
     - a stale signal is a dropout with the lockstep rules: T_g missing 70-75 s (last reading 69 s,
-      max age 2.5 s) is stale from the sample of t = 72 s on -> the valve is held at each sample
-      with T_g stale (72-75 s; also 76 s or 0 s if that reading came after the sample);
+      max age 2.5 s) is stale by age at exactly the samples of 72-75 s -> the valve is held at each
+      sample with T_g stale (by age or late);
     - no runaway through a +0.5 K cold-water step."""
     scn = _scenario(tmp_path, N, "smp", cw_step=(40.0, 0.5))
     ctrl = {"timing": "sampled", "sample_phase_s": 0.1, "resample_phase_s": 0.3, "max_age_per_signal": "t_cw:12.5"}
@@ -63,8 +65,11 @@ def test_sampled_mpc_stamps_dropout_and_rates(tmp_path, ros_env):
     assert mpc["sampled"]["revisions"] > 0
     during = [c for c in cmds if c[0] < (N - 1) * S]               # (the last period's may come after the end)
     assert len(during) <= st["command_timing"]["commands"] <= len(cmds)
-    stale = mpc["sampled"]["stale"]
-    assert stale["t_cw"] <= 1 and stale["t_1"] <= 1                 # (at most the very first sample)
-    # T_g stale: 72-75 s, at 76 s if its reading came after that sample, at 0 s if the first one did
-    assert 4 <= stale["t_g"] <= 6, stale
+    # stale by the age rule: stale samples less those a reading arrived for after the sample
+    # (load: the reading was on its way; counted by the node, `stale_late`)
+    stale, late = mpc["sampled"]["stale"], mpc["sampled"]["stale_late"]
+    by_age = {k: stale[k] - late[k] for k in stale}
+    assert by_age["t_cw"] <= 1 and by_age["t_1"] <= 1, (stale, late)   # (at most the very first sample)
+    # T_g stale by age: the samples of 72-75 s (at 76 s or 0 s only if that reading came late)
+    assert by_age["t_g"] == 4, (stale, late)
     assert mpc["held_ticks"] == stale["t_g"]                       # each stale T_g sample held the valve

@@ -202,3 +202,26 @@ def test_plant_applies_a_command_from_its_offset_in_the_period():
     assert full < half < x0 and (x0 - half) < 0.5 * (x0 - full)
     _, two = after(v0 + 0.05, valve_from_s=0.5, earlier=((0.2, v0 + 0.05),))   # open from 0.2 s on
     assert full < two < half
+
+
+def test_a_reading_that_arrives_after_its_sample_counts_late():
+    """Stale because the reading was on its way (load) vs stale because there is none (dropout):
+    a T_1 reading of t = 2 s that arrives only after the sample of t = 5 s (max age 2.5 s) would
+    have served that sample: it was stale and late. The samples of t = 8-9 s have no reading within
+    2.5 s, ever: stale, not late. A reading older than the age does not make a sample late."""
+    ls = LatestSamples(("t_1",))
+    age = round(2.5 * S)
+    ls.add(0, "t_1", {"t_1": 45.0})
+    assert ls.sample(2 * S, age).t_1 == 45.0
+    assert math.isnan(ls.sample(5 * S, age).t_1)           # the reading of 3 s is on its way
+    assert ls.stale["t_1"] == 1 and ls.late["t_1"] == 0
+    ls.add(3 * S, "t_1", {"t_1": 45.1})                    # ... it arrives: that sample was late
+    assert ls.stale["t_1"] == 1 and ls.late["t_1"] == 1
+    ls.add(3 * S, "t_1", {"t_1": 45.1})                    # the same stamp again: counted once
+    assert ls.late["t_1"] == 1
+    for k in (8, 9):
+        assert math.isnan(ls.sample(k * S, age).t_1)
+    ls.add(int(5.4 * S), "t_1", {"t_1": 45.2})             # 2.6 s before t = 8 s: too old to serve it
+    assert ls.stale["t_1"] == 3 and ls.late["t_1"] == 1
+    ls.add(9 * S, "t_1", {"t_1": 45.3})                    # serves t = 9 s (age 0), not 8 s (in its future)
+    assert ls.stale["t_1"] == 3 and ls.late["t_1"] == 2
