@@ -373,7 +373,8 @@ class LlrfRunner:
         psi = psi_sum / n_rf if n_rf else math.nan
         self.last = LlrfTick(
             t_s=t_s, forward_power_W=p_avg,
-            cavity_power_W=self.cavity_power_W(p_avg, t_g_true, self.resonance_degC(t_s)),
+            cavity_power_W=self.cavity_power_W(p_avg, t_g_true, self.resonance_degC(t_s))
+            * (1.0 + sc.llrf_cavity_power_error),     # the report, with the scenario's calibration error
             detuning_rad=psi, detuning_K=math.tan(psi) / alpha if n_rf else math.nan,
             rf_state=rf.state, field_fraction=rf.field_fraction, pulses_with_rf=n_rf,
             unheld_pulses=unheld, trips=rf.trips)

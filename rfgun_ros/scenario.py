@@ -30,6 +30,9 @@ Optional keys of issue #11 (none changes a scenario that does not use it):
   ``ramp_s`` s, ``trip_after_unheld_pulses``).
 * ``initial_circuit_degC`` -- start from a circuit (gun body and all water) at this uniform
   temperature, valve closed, instead of the steady state at the set point (a cold start).
+* ``llrf_cavity_power_error`` -- a calibration error of the LLRF's cavity (probe) power against
+  its forward power (relative, 1): the LLRF reports (1 + error) times the power the cavity takes;
+  the plant heats with the true one (directional couplers: +-0.1 dB, i.e. +-2.3 %).
 """
 from __future__ import annotations
 
@@ -141,6 +144,7 @@ class Scenario:
     rf_operator_off: tuple[tuple[float, float], ...] = ()
     rf_interlock: RfStateParams = field(default_factory=RfStateParams)
     initial_circuit_degC: float | None = None   # degC: uniform cold start; None = trim at the set point
+    llrf_cavity_power_error: float = 0.0        # 1: the LLRF reports (1 + this) x the cavity's power
 
     def resonance_offset_K(self, t: float) -> float:
         """Drift of the cavity's resonance temperature at ``t`` (K; 0 without ``resonance_drift``)."""
@@ -218,7 +222,7 @@ def _profile(where: str, raw: Any, unit: str, default: float, grid_s: float, dur
 _TOP_KEYS = {"format", "name", "description", "duration_s", "control_period_s", "seed", "llrf_model",
              "sensor_noise_std_K", "plant_params", "plant_mismatch", "setpoint_degC", "cold_water_degC",
              "forward_power_W", "heater_fraction", "pump_fraction", "rf_off", "resonance_drift",
-             "rf_operator_off", "rf_interlock", "initial_circuit_degC"}
+             "rf_operator_off", "rf_interlock", "initial_circuit_degC", "llrf_cavity_power_error"}
 
 
 def _windows(where: str, raw: Any) -> tuple[tuple[float, float], ...]:
@@ -294,6 +298,10 @@ def scenario_from_mapping(doc: Any, *, where: str = "scenario", base_dir: Path |
         # water circuit: liquid between freezing and boiling (degC)
         t_init = _num(f"{where}.initial_circuit_degC", t_init, "degC", lo=1.0, hi=99.0)
 
+    # a calibration error beyond +-50 % is no calibration (couplers are specified to +-2.3 %)
+    cal = _num(f"{where}.llrf_cavity_power_error", doc.get("llrf_cavity_power_error", 0.0),
+               "1 (relative error)", lo=-0.5, hi=0.5)
+
     def prof(key, unit, default):
         return _profile(f"{where}.{key}", doc.get(key), unit, default, period, duration)
 
@@ -309,6 +317,7 @@ def scenario_from_mapping(doc: Any, *, where: str = "scenario", base_dir: Path |
         rf_off=tuple(rf_off),
         resonance_drift=(prof("resonance_drift", "K", 0.0) if doc.get("resonance_drift") is not None else None),
         rf_operator_off=operator_off, rf_interlock=interlock, initial_circuit_degC=t_init,
+        llrf_cavity_power_error=cal,
     )
     sc.true_params(nominal)  # validates the mismatch (a factor may make a value non-physical)
     return sc

@@ -236,6 +236,12 @@ class MpcController:
             settings=dict(eps_abs=config.eps_abs, eps_rel=config.eps_rel, max_iter=config.max_iter,
                           polishing=config.polishing, **({"time_limit": float(time_limit_s)} if time_limit_s > 0 else {})))
         self.last_info = MpcInfo()
+        #: the disturbance estimates (aug.disturbances order, units of DISTURBANCE_UNITS) of the
+        #: last step this controller acted on; None before its first. Kept over :meth:`reset`: a
+        #: hand-over from the recovery planner starts from them (:func:`rfgun_ros.planning.planner.
+        #: mpc_state_from_estimate`) -- sensor offsets, the cold-water and the gun-heat errors
+        #: (e.g. of the LLRF's power calibration) outlast an RF trip
+        self.operating_disturbances: np.ndarray | None = None
         self.reset(self.u_op)
 
     def set_time_limit(self, time_limit_s: float) -> None:
@@ -371,6 +377,7 @@ class MpcController:
             # kept for :meth:`refilter` (the readings of this period that come after the sample)
             self._ck = (m.t_s, self.kf.x_prior.copy(), w.copy(), u_prev)
         x = self.kf.correct(y, w)
+        self.operating_disturbances = x[self.model.n:].copy()
         if self.input_delay_s:
             x[self.model.n - 1] = u_prev - self.u_op   # the input-delay state: the valve applied so far (known)
         if not self.sampled:
@@ -437,6 +444,7 @@ class MpcController:
             y = np.where([n in fresh for n in OUTPUTS], y, np.nan)
         self.kf.x_prior = x_prior.copy()
         x = self.kf.correct(y, w)
+        self.operating_disturbances = x[self.model.n:].copy()
         if self.input_delay_s:
             x[self.model.n - 1] = u_prev - self.u_op
         self.monitor.update(self.kf.innovation)      # the complete innovation of that period

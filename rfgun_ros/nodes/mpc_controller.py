@@ -111,6 +111,7 @@ class MpcControllerNode(ControllerNode):
         self.create_subscription(String, topics.SUPERVISOR_MODE, self._on_mode,
                                  topics.topic_qos(topics.SUPERVISOR_MODE))
         self.recon = None
+        self.heat_cal = None       # HeatCalibration, made in configure_controller
         self.handover_from_planner = False
         self.handover_pending = False
         self.handovers = 0
@@ -135,6 +136,13 @@ class MpcControllerNode(ControllerNode):
         from rfgun_ros.model.plant import GunPlant
         from rfgun_ros.planning.model import StateEstimator
         self.recon = StateEstimator(GunPlant(self.model_params), float(self.cfg.sample_time_s))
+        # the gun's RF heat against the LLRF's cavity power, learned on every tick, as the supervisor's
+        # planner does (its PlannerConfig): the gun-heat disturbance at a hand-over from the planner
+        from rfgun_ros.control.heat_calibration import HeatCalibration
+        from rfgun_ros.planning.planner import PlannerConfig
+        pc = PlannerConfig()
+        self.heat_cal = HeatCalibration(self.model_params, tau_s=pc.heat_calibration_tau_s,
+                                        limit=pc.heat_calibration_limit, period_s=float(self.cfg.sample_time_s))
         self.get_logger().info(f"MPC variant {self.cfg.variant}: Hp {self.cfg.prediction_horizon}, "
                                f"Hu {self.cfg.control_horizon}, Ts {self.cfg.sample_time_s} s, "
                                f"q {self.cfg.q_per_mK2}, r {self.cfg.r_per_permille2}")
@@ -202,6 +210,8 @@ class MpcControllerNode(ControllerNode):
             m = dataclasses.replace(m, valve_applied=self.last_applied)
         elif math.isfinite(m.valve_applied):
             self.last_applied = m.valve_applied
+        if self.heat_cal is not None:
+            self.heat_cal.update(m.t_s, m.t_g, m.t_1, m.p_cav_W)
         if math.isfinite(m.valve_applied):
             self.controller.track(m)
             self.tracked = True
@@ -233,6 +243,8 @@ class MpcControllerNode(ControllerNode):
         filter step (MpcController.refilter), and only the readings stamped with this
         measurement's time are new for the filter (MpcController.fresh). Injected solver faults:
         OSQP's time limit for the windows of ``solver_faults``."""
+        if self.heat_cal is not None:
+            self.heat_cal.update(m.t_s, m.t_g, m.t_1, m.p_cav_W)
         self._handover(m)
         if self.sampled:
             prev, fresh = self.previous_sample(m)
@@ -260,7 +272,8 @@ class MpcControllerNode(ControllerNode):
         if self.handover_pending:
             self.handover_pending = False
             self.handovers += 1
-            x = mpc_state_from_estimate(self.controller, est, m.heater, p.heater_fraction, p.heater_max_power_W)
+            x = mpc_state_from_estimate(self.controller, est, m.heater, p.heater_fraction, p.heater_max_power_W,
+                                        heat_cal=self.heat_cal, p_cav_W=m.p_cav_W)
             self.controller.start_from_state(m.valve_applied, x)
             self.get_logger().info(f"t = {m.t_s:.1f} s: hand-over from the supervisor's planner: estimator at the "
                                    f"reconstructed state (T_g {m.t_g:.4f} degC), valve {m.valve_applied:.5f}")
@@ -324,7 +337,8 @@ class MpcControllerNode(ControllerNode):
 
     def extra_stats(self) -> dict:
         return {"residual_alarm_ticks": self.residual_alarm_ticks,
-                "residual_first_alarm_s": self.residual_first_alarm_s, "handovers_from_planner": self.handovers}
+                "residual_first_alarm_s": self.residual_first_alarm_s, "handovers_from_planner": self.handovers,
+                "heat_calibration_gain": self.heat_cal.gain if self.heat_cal is not None else None}
 
 
 def main(args=None) -> int:

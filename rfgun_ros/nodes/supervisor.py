@@ -969,7 +969,8 @@ class Supervisor(ParamNode):
             "operating_mode": self.eff_mode, "planner_mode": self.planner.mode or "" if self.ops else "",
             "planner_phase": self.planner.info.phase if self.ops else "",
             "heater_command": f"{self.heater_sent[1]:.6f}" if self.heater_sent else "",
-            "transitions": len(self.transitions), "llrf_lost": self.llrf_lost if self.ops else ""})
+            "transitions": len(self.transitions), "llrf_lost": self.llrf_lost if self.ops else "",
+            "heat_calibration_gain": f"{self.planner.heat_cal.gain:+.5f}" if self.ops else ""})
 
     def shutdown_hook(self) -> None:
         self.write_stats(self.p("stats_file"), {
@@ -977,6 +978,8 @@ class Supervisor(ParamNode):
             "operating_mode": self.eff_mode, "transitions": self.transitions, "planner_dropouts": self.plan_dropouts,
             "llrf_lost_ticks": self.llrf_lost_ticks, "rf_state_inferred_ticks": self.rf_state_inferred,
             "planner_step_ms_max": self.plan_step_max_s * 1e3,
+            # the gun's RF heat against the LLRF's cavity power, as the planner learned it (1; eq. (6))
+            "heat_calibration_gain": self.planner.heat_cal.gain if self.planner is not None else None,
             "audit": [[r.t_s, r.requested_by, r.parameter, r.value, r.accepted, r.reason] for r in self.audit]})
 
 

@@ -21,8 +21,13 @@
   earliest feasible switch of the family = its minimum time). Start-up holds the RF off (``rf_permit``
   False) until the gun is warm at T_res.
 * hand-over into operation once inside ``handover_K`` for ``handover_ticks``: the MPC's estimator
-  starts at the planner's state estimate (:meth:`MpcController.start_from_state`), the valve
-  continues from the applied position (bumpless).
+  starts at the planner's state estimate (:meth:`MpcController.start_from_state`), its
+  disturbances at what is known of them (:func:`mpc_state_from_estimate`: the gun's heat from
+  the heat calibration, the rest as the MPC last estimated them), the valve continues from the
+  applied position (bumpless).
+* the LLRF's cavity power is the gun's RF heat only up to its calibration: the planner learns the
+  ratio from the gun's heat balance on every tick with RF (:class:`~rfgun_ros.control.
+  heat_calibration.HeatCalibration`) and plans with the calibrated power.
 
 Pure module: no rclpy.
 """
@@ -37,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rfgun_ros.control.config import load_mpc_config
+from rfgun_ros.control.heat_calibration import HeatCalibration
 from rfgun_ros.control.mpc import MpcController
 from rfgun_ros.errors import ConfigError
 from rfgun_ros.loop import DEFAULT_MAX_VALVE_STEP
@@ -163,6 +169,10 @@ class PlannerConfig:
     warm_ramp_candidates: tuple = ((4.5, 0.25), (4.5, 0.5), (6.0, 0.25), (6.0, 0.5), (8.0, 0.25), (8.0, 0.5))
     warm_ramp_tail_s: float = 10.0      # ... the plan runs this long after the ramp's end, then the landing law
     warm_ramp_hold_s: float = 20.0      # ... its prediction runs on this long (the law holding T_res)
+    heat_calibration_tau_s: float = 300.0   # the gun's RF heat against the LLRF's cavity power is learned
+                                        # from eq. (6) with this time constant (s; 0: off) at full field
+                                        # (planning.model.HeatCalibration: 1 mK noise -> ~0.03 % of the heat)
+    heat_calibration_limit: float = 0.1  # ... and held within +-10 % (beyond: a broken calibration, logged)
     ready_K: float = 0.005              # start-up: the RF is permitted when the gun is within 5 mK
     ready_ticks: int = 30               # ... for 30 ticks
 
@@ -204,6 +214,8 @@ class RecoveryPlanner:
         self.max_heater_step = max_heater_step
         self.period_s = period_s
         self.estimator = StateEstimator(self.plant, period_s)
+        self.heat_cal = HeatCalibration(params, tau_s=self.cfg.heat_calibration_tau_s,
+                                        limit=self.cfg.heat_calibration_limit, period_s=period_s)
         self.predictor = Predictor(self.plant, self.t_res, period_s=period_s)
         self.valve_op = float(self.mpc.op.valve)
         self.heater_op = float(params.heater_fraction)
@@ -254,6 +266,7 @@ class RecoveryPlanner:
         self._track_s = 0.0                             # held ramp time of this tick (s)
         self._track_checked = False                     # the warm condition was decided for this restart
         self.estimator.reset(valve)
+        self.heat_cal.reset()
         self.info = PlannerInfo()
         self.transitions: list[tuple[float, str, str]] = []
 
@@ -267,6 +280,13 @@ class RecoveryPlanner:
             rf = RfStatus(on, 1.0 if on else 0.0, "on" if on else "off")
         est = self.estimator.update(m)
         self.last_estimate = est
+        # the gun's RF heat against the LLRF's cavity power (HeatCalibration, eq. (6)): the planner's own
+        # uses of the cavity power take it; the MPC gets m as it is (its gun-heat disturbance at a
+        # hand-over has it: mpc_state_from_estimate)
+        g = self.heat_cal.update(m.t_s, m.t_g, m.t_1, m.p_cav_W)
+        m_op = m
+        if g != 0.0 and math.isfinite(m.p_cav_W):
+            m = dataclasses.replace(m, p_cav_W=m.p_cav_W * (1.0 + g))
         # T_g from the LLRF's powers, used by the hot-edge ramp's glide start (only during the field ramp)
         self._t_g_rf = self._rf_gun_temperature(m) if rf.state == "restarting" else math.nan
         self._rf_prev = (est, m.p_cav_W)
@@ -296,11 +316,11 @@ class RecoveryPlanner:
             self.transitions.append((m.t_s, prev, mode))
             log.info("t = %.0f s: mode %s -> %s (T_g - T_res = %.1f mK, RF %s f=%.2f)", m.t_s, prev, mode,
                      dev * 1e3, rf.state, rf.field_fraction)
-            self._enter(mode, prev, m, est)
+            self._enter(mode, prev, m_op, est)
         self.mode = mode
         info = PlannerInfo(t_s=m.t_s, mode=mode)
         if mode == OPERATION:
-            valve, heater = self._operation(m)
+            valve, heater = self._operation(m_op)
             info.phase = "mpc"
         else:
             valve, heater = self._plan(mode, m, rf, est, info)
@@ -325,7 +345,12 @@ class RecoveryPlanner:
 
     def _enter(self, mode: str, prev: str | None, m, est: Estimate) -> None:
         cfg = self.cfg
-        if mode == OPERATION:
+        if mode == OPERATION and prev is None:
+            # the first start: the MPC's own start-up (it holds the applied valve while it averages the
+            # sensors, then converges its estimate, disturbances included, on the steady state they
+            # show), as the MPC node does; the planner knows no more of the plant at this point
+            self.mpc.reset(m.valve_applied)
+        elif mode == OPERATION:
             self.mpc.start_from_state(m.valve_applied, self._mpc_state(est, m))
         elif mode in (RECOVERY, STARTUP):
             self.phase = "land" if est.x[0] >= self.t_res else "heat"
@@ -838,7 +863,8 @@ class RecoveryPlanner:
     # ---- helpers ------------------------------------------------------------------------------
     def _mpc_state(self, est: Estimate, m) -> np.ndarray:
         """The MPC's augmented state (deviations) from the planner's estimate."""
-        return mpc_state_from_estimate(self.mpc, est, m.heater, self.heater_op, self.params.heater_max_power_W)
+        return mpc_state_from_estimate(self.mpc, est, m.heater, self.heater_op, self.params.heater_max_power_W,
+                                       heat_cal=self.heat_cal, p_cav_W=m.p_cav_W)
 
     def _shift_heater_disturbance(self, d_W: float) -> None:
         mpc = self.mpc
@@ -847,10 +873,21 @@ class RecoveryPlanner:
 
 
 def mpc_state_from_estimate(mpc: MpcController, est: Estimate, heater: float, heater_op: float,
-                            heater_max_power_W: float) -> np.ndarray:
+                            heater_max_power_W: float, *, heat_cal: HeatCalibration | None = None,
+                            p_cav_W: float = math.nan) -> np.ndarray:
     """The augmented state (deviations from the operating point) of ``mpc`` from a state estimate
     (:class:`~rfgun_ros.planning.model.Estimate`) and the applied ``heater`` (fraction): what
-    :meth:`MpcController.start_from_state` takes at a hand-over (also used by the MPC node)."""
+    :meth:`MpcController.start_from_state` takes at a hand-over (also used by the MPC node).
+
+    The disturbances: Q_heater from the applied heater (the planner moved it); Q_gun, the gun's
+    heat the MPC's model does not have, from ``heat_cal`` (:class:`~rfgun_ros.control.
+    heat_calibration.HeatCalibration`, once it has a sample) and this tick's cavity power
+    ``p_cav_W`` (W): g (R_L/R_sh) P_cav with the cavity power fed forward, else (1 + g) (R_L/R_sh)
+    P_cav - (R_L/R_sh) P_cav,op; every other one (and Q_gun without that) as ``mpc`` last
+    estimated it while acting (:attr:`MpcController.operating_disturbances`; 0 if it never
+    acted): sensor offsets and the cold water's error, which an RF trip does not change. Starting
+    them at 0 kicked T_g at the hand-over by what they were: +10.7 mK with the LLRF's cavity power
+    reported 0.5 % low (``bench/bench_recovery_seeds.py --cavity-power-error -0.005``, seed 41)."""
     lin = mpc.model.lin
     x_op = lin.x_op
     n = mpc.model.n
@@ -860,9 +897,16 @@ def mpc_state_from_estimate(mpc: MpcController, est: Estimate, heater: float, he
     hist = est.t1_history
     for j in range(1, mpc.model.n_delay + 1):
         x[6 + j - 1] = hist[-1 - j] - x_op[2]
+    last = mpc.operating_disturbances
     for j, name in enumerate(mpc.aug.disturbances):
         if name == "Q_heater":
             x[n + j] = (heater - heater_op) * heater_max_power_W
+        elif name == "Q_gun" and heat_cal is not None and heat_cal.known and math.isfinite(p_cav_W):
+            q = mpc.params.coupling_ratio * p_cav_W
+            x[n + j] = heat_cal.gain * q if mpc.config.feedforward_cavity_power else \
+                (1.0 + heat_cal.gain) * q - mpc.params.coupling_ratio * mpc.p_cav_op
+        elif last is not None:
+            x[n + j] = last[j]
     return x
 
 

@@ -118,10 +118,7 @@ class GraphPlanner(RecoveryPlanner):
 
     def _enter(self, mode, prev, m, est) -> None:
         self._readback_heater = math.nan
-        if mode == OPERATION and prev is None:
-            self.mpc.reset(m.valve_applied)     # the MPC node's own first start (start-up averaging)
-            return
-        super()._enter(mode, prev, m, est)
+        super()._enter(mode, prev, m, est)   # (a first start in operation: the MPC node's own start-up)
 
     def _operation(self, m) -> tuple[float, float]:
         h = self._heater

@@ -42,9 +42,10 @@ BAND_K = 0.010
 NODES = ("mcap_recorder", "llrf_emulator", "pid_controller", "mpc_controller", "supervisor", "plant_sim")
 
 
-def _scenario(tmp_path: Path, duration_s: int, name: str, rf_off=None) -> Path:
+def _scenario(tmp_path: Path, duration_s: int, name: str, rf_off=None, cavity_power_error: float = 0.0) -> Path:
     doc = {"format": "rfgun_ros/scenario/1", "name": name, "duration_s": duration_s, "control_period_s": 1.0,
-           "seed": 23, "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001}
+           "seed": 23, "llrf_model": "amplitude_loop", "sensor_noise_std_K": 0.001,
+           "llrf_cavity_power_error": cavity_power_error}
     if rf_off:
         doc["rf_off"] = [list(w) for w in rf_off]
     p = tmp_path / f"{name}.yaml"
@@ -156,9 +157,12 @@ def test_rf_trip_in_the_graph_recovered_as_in_process(tmp_path, ros_env, watch):
     config/rf_interlock.yaml): the supervisor goes AUTO -> STANDBY (RF off) -> RECOVERY (restart)
     -> AUTO (hand-over to the MPC), commanding valve and heater itself in between; T_g is back
     inside +-10 mK for good, with the recovery time of the in-process twin within one sample period
-    (bit for bit the twin's trajectory when no planner input was late)."""
+    (bit for bit the twin's trajectory when no planner input was late). The LLRF reports the cavity
+    power 2 % high (a coupler calibration error): the supervisor's planner and the MPC node learn it
+    from the gun's heat balance (control.heat_calibration), both the same value, the injected one."""
     n = 1200
-    scn = _scenario(tmp_path, n, "trip", rf_off=[(60.0, 70.0)])
+    err = 0.02
+    scn = _scenario(tmp_path, n, "trip", rf_off=[(60.0, 70.0)], cavity_power_error=err)
     la = _start(tmp_path, ros_env, _params(tmp_path, scn))
     try:
         watch.ready()
@@ -187,6 +191,9 @@ def test_rf_trip_in_the_graph_recovered_as_in_process(tmp_path, ros_env, watch):
     assert abs(rec_graph - rec_twin) <= sc.control_period_s
     if sup["planner_dropouts"] == 0:
         np.testing.assert_array_equal(t_g, twin_log.t_g_true)
+    # the calibration: learned by both nodes alike, the injected error (1 / 1.02 - 1)
+    assert sup["heat_calibration_gain"] == pytest.approx(1.0 / (1.0 + err) - 1.0, abs=1e-3)
+    assert mpc["heat_calibration_gain"] == pytest.approx(sup["heat_calibration_gain"], abs=1e-6)
     # the modes: in the bag (latched mode topic and transitions) and the twin's
     assert ser["modes"] == ["AUTO", "STANDBY", "RECOVERY", "AUTO"], ser["modes"]
     got = [(f, t) for _t, f, t in ser["transitions"]]
