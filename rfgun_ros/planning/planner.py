@@ -283,13 +283,10 @@ class RecoveryPlanner:
         # the gun's RF heat against the LLRF's cavity power (HeatCalibration, eq. (6)): the planner's own
         # uses of the cavity power take it; the MPC gets m as it is (its gun-heat disturbance at a
         # hand-over has it: mpc_state_from_estimate)
-        g = self.heat_cal.update(m.t_s, m.t_g, m.t_1, m.p_cav_W)
-        m_op = m
-        if g != 0.0 and math.isfinite(m.p_cav_W):
-            m = dataclasses.replace(m, p_cav_W=m.p_cav_W * (1.0 + g))
+        p_cav = m.p_cav_W * (1.0 + self.heat_cal.update(m.t_s, m.t_g, m.t_1, m.p_cav_W))
         # T_g from the LLRF's powers, used by the hot-edge ramp's glide start (only during the field ramp)
         self._t_g_rf = self._rf_gun_temperature(m) if rf.state == "restarting" else math.nan
-        self._rf_prev = (est, m.p_cav_W)
+        self._rf_prev = (est, p_cav)
         self._t_now = m.t_s
         if rf.state == "off":
             self._rf_end_t = math.inf                # the RF-off interval has not ended
@@ -298,10 +295,10 @@ class RecoveryPlanner:
             self._rf_end_t = m.t_s                   # first tick after it: the restart profile runs
         self._prev_rf_state = rf.state
         self._field_now = float(rf.field_fraction) if rf.on else 0.0
-        if math.isfinite(m.p_cav_W):    # this tick's forward power from the LLRF's cavity power (eq. (19))
+        if math.isfinite(p_cav):    # this tick's forward power from the LLRF's cavity power (eq. (19))
             tp = self.params.detuning_coeff_per_K * (m.t_g - self.t_res)
-            self._p_for_tick = m.p_cav_W * (1.0 + tp * tp)
-            self._p_cav_tick = m.p_cav_W
+            self._p_for_tick = p_cav * (1.0 + tp * tp)
+            self._p_cav_tick = p_cav
         else:
             self._p_for_tick = self._p_cav_tick = math.nan
         t_g = est.x[0]
@@ -316,14 +313,15 @@ class RecoveryPlanner:
             self.transitions.append((m.t_s, prev, mode))
             log.info("t = %.0f s: mode %s -> %s (T_g - T_res = %.1f mK, RF %s f=%.2f)", m.t_s, prev, mode,
                      dev * 1e3, rf.state, rf.field_fraction)
-            self._enter(mode, prev, m_op, est)
+            self._enter(mode, prev, m, est)
         self.mode = mode
         info = PlannerInfo(t_s=m.t_s, mode=mode)
         if mode == OPERATION:
-            valve, heater = self._operation(m_op)
+            valve, heater = self._operation(m)
             info.phase = "mpc"
         else:
-            valve, heater = self._plan(mode, m, rf, est, info)
+            m_cal = m if p_cav == m.p_cav_W or not math.isfinite(p_cav) else dataclasses.replace(m, p_cav_W=p_cav)
+            valve, heater = self._plan(mode, m_cal, rf, est, info)
         # commanded moves within the drives' slew limits (the plant would cut them anyway)
         u_prev = m.valve_applied if math.isfinite(m.valve_applied) else self._valve
         h_prev = m.heater if math.isfinite(m.heater) else self._heater
