@@ -29,11 +29,12 @@ class HeatCalibration:
 
     Why: a calibration error of the LLRF's power ratio of 0.5 % (directional couplers are
     specified to +-0.1 dB, 2.3 %) is 150 W that the recovery planner's model of the gun and the
-    MPC's feed-forward do not have. Without this, with the cavity power reported 0.5 % high, the
-    landing held the gun 10 mK cold for good after a 10 s trip (``bench/bench_recovery_seeds.py
-    --cavity-power-error 0.005``, 13 of 20 seeds never back; a scenario's ``llrf_cavity_power_error``). The noise: 1 mK per reading makes r_k scatter by about C_g
-    sqrt(2) 1 mK / 1 s = 136 W (0.45 % of the RF heat) per tick; the mean of 300 ticks is within
-    about 0.03 %; the differences of T_g telescope, so their noise does not add up.
+    MPC's feed-forward do not have. Without this, with the cavity power reported 0.5 % high (a
+    scenario's ``llrf_cavity_power_error``), the landing held the gun 10 mK cold for good after a
+    10 s trip in 13 of 20 seeds (docs/recovery.md, "Robustness: the LLRF's power calibration").
+    The noise: 1 mK per reading makes r_k scatter by about C_g sqrt(2) 1 mK / 1 s = 136 W (0.45 %
+    of the RF heat) per tick; the differences of T_g telescope, so their noise does not add up in
+    the mean (within 0.1 % of the heat after 300 s in the closed loop, tested).
     """
 
     def __init__(self, params: PlantParams, *, tau_s: float = 300.0, limit: float = 0.1, period_s: float = 1.0,

@@ -170,8 +170,9 @@ class PlannerConfig:
     warm_ramp_tail_s: float = 10.0      # ... the plan runs this long after the ramp's end, then the landing law
     warm_ramp_hold_s: float = 20.0      # ... its prediction runs on this long (the law holding T_res)
     heat_calibration_tau_s: float = 300.0   # the gun's RF heat against the LLRF's cavity power is learned
-                                        # from eq. (6) with this time constant (s; 0: off) at full field
-                                        # (planning.model.HeatCalibration: 1 mK noise -> ~0.03 % of the heat)
+                                        # from eq. (6) with this time constant (s; 0: off) on every tick with
+                                        # at least half the nominal cavity power (control.heat_calibration;
+                                        # with 1 mK noise within 0.1 % of the heat after 300 s, tested)
     heat_calibration_limit: float = 0.1  # ... and held within +-10 % (beyond: a broken calibration, logged)
     ready_K: float = 0.005              # start-up: the RF is permitted when the gun is within 5 mK
     ready_ticks: int = 30               # ... for 30 ticks
