@@ -74,36 +74,26 @@ def cmd_monitor(seconds: float, names, until_eof: bool = False) -> dict:
         with lock:
             events[pvname].append([value, severity, status, t, timestamp])
 
-    def watched(name):
-        return epics.PV(name, form="time", auto_monitor=True, callback=cb)
-
-    pvs = [watched(n) for n in names]
+    pvs = [epics.PV(n, form="time", auto_monitor=True, callback=cb) for n in names]
     for pv in pvs:
         if not pv.wait_for_connection(timeout=CONNECT_S):
             raise SystemExit(f"{pv.pvname}: not connected within {CONNECT_S} s")
-    # READY only once every subscription delivered its first value: in three suite runs one of five
-    # PVs of this client, connected, never got a callback (the gateway posted it 22 times; asking
-    # pyepics for the subscription again did not help, cause not traced): such a PV gets a new channel.
+    # READY only once every subscription delivered its first value. pyepics makes a PV's
+    # subscription in its connection callback (libca's callback thread; PV.__on_connect ->
+    # _check_auto_monitor -> ca.create_subscription), after it marked the PV connected. libca only
+    # queues the request there: it goes out at the next flush, and the flush pyepics tries in that
+    # thread (ca.poll: ca_pend_event, ca_pend_io) is refused inside a callback (ECA_EVDISALLOW). Once
+    # every PV is connected this thread made no CA call, so a subscription queued after its last
+    # poll was never sent (the last PV, RFGUN:SP, in three suite runs). Flushed here until all arrived.
     end = time.monotonic() + CONNECT_S
-    asked = time.monotonic()
     while True:
+        ca.flush_io()
         with lock:
-            waiting = [pv for pv in pvs if not events[pv.pvname]]
+            waiting = [pv.pvname for pv in pvs if not events[pv.pvname]]
         if not waiting:
             break
         if time.monotonic() > end:
-            raise SystemExit(f"no first monitor value within {CONNECT_S} s: {[pv.pvname for pv in waiting]}")
-        if time.monotonic() - asked > 2.0:
-            for pv in waiting:      # the old channel cleared, a new one made
-                chid = pv.chid
-                pv.disconnect()
-                ca.clear_channel(chid)
-                new = watched(pv.pvname)
-                if not new.wait_for_connection(timeout=CONNECT_S):
-                    raise SystemExit(f"{pv.pvname}: not connected again within {CONNECT_S} s")
-                pvs[pvs.index(pv)] = new
-                print(f"{pv.pvname}: no first monitor value; a new channel", file=sys.stderr, flush=True)
-            asked = time.monotonic()
+            raise SystemExit(f"no first monitor value within {CONNECT_S} s: {waiting}")
         time.sleep(0.02)
     print("READY", flush=True)
     end = time.monotonic() + seconds
@@ -123,15 +113,23 @@ def cmd_stall(names) -> dict:
     """A client that stops reading: the first monitor callback never returns, so libca stops
     reading its socket and the server's TCP send buffer to it fills up."""
     block, armed = threading.Event(), threading.Event()
+    seen = set()
 
-    def cb(**_kw):
-        if armed.is_set():      # once every PV is connected (connections use the same thread)
+    def cb(pvname=None, **_kw):
+        if armed.is_set():      # once every PV has its subscription (connections use the same thread)
             block.wait()
+        seen.add(pvname)
 
     pvs = [epics.PV(n, auto_monitor=True, callback=cb) for n in names]
     for pv in pvs:
         if not pv.wait_for_connection(timeout=CONNECT_S):
             raise SystemExit(f"{pv.pvname}: not connected within {CONNECT_S} s")
+    end = time.monotonic() + CONNECT_S
+    while len(seen) < len(pvs):     # subscriptions queued in libca's callback thread: sent (see cmd_monitor)
+        ca.flush_io()
+        if time.monotonic() > end:
+            raise SystemExit(f"no first monitor value within {CONNECT_S} s: {sorted(set(names) - seen)}")
+        time.sleep(0.02)
     armed.set()
     print("READY", flush=True)
     while True:
