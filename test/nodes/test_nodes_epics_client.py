@@ -30,7 +30,6 @@ NAMES = ["RFGUN:T_G", "RFGUN:TICK:TIME", "RFGUN:T_1", "RFGUN:PID:SENSORS", "RFGU
 # connected. It counts the channels it makes per PV (stderr, at exit): one each, none made again.
 LATE_CLIENT = f"""
 import atexit, collections, json, sys, time
-sys.path.insert(0, {str(CLIENT_DIR)!r})
 from epics import ca
 made, create = ca.create_subscription, ca.create_channel
 channels = collections.Counter()
@@ -42,9 +41,15 @@ def counted(pvname, *args, **kw):
     return create(pvname, *args, **kw)
 ca.create_subscription, ca.create_channel = late, counted
 atexit.register(lambda: print("CHANNELS " + json.dumps(channels), file=sys.stderr, flush=True))
-import epics_client
+import epics_client     # (test/nodes/, on PYTHONPATH: client_env)
 raise SystemExit(epics_client.main(sys.argv[1:]))
 """
+
+
+def client_env(env: dict) -> dict:
+    """The late client's environment: the CA settings of ``env``, test/nodes/ first on PYTHONPATH."""
+    path = os.pathsep.join(p for p in (str(CLIENT_DIR), env.get("PYTHONPATH", "")) if p)
+    return dict(env, RFGUN_CA_CONNECT_S="10", PYTHONPATH=path)
 
 
 @pytest.fixture
@@ -71,8 +76,8 @@ def channels_made(err: str) -> dict:
 def test_late_subscriptions_are_sent(ca_server):
     """Every PV's first value, on the one channel the client made for it."""
     proc = subprocess.run([sys.executable, "-c", LATE_CLIENT, "monitor", "0.2", *NAMES],
-                          env=dict(ca_server, RFGUN_CA_CONNECT_S="10"), stdin=subprocess.DEVNULL,
-                          capture_output=True, text=True, timeout=60)
+                          env=client_env(ca_server), stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                          timeout=60)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert lines[0] == "READY", proc.stdout + proc.stderr
@@ -85,7 +90,7 @@ def test_late_subscriptions_are_sent(ca_server):
 def test_stalled_client_is_ready_once_subscribed(ca_server):
     """The stall command says READY only once every subscription delivered (then blocks)."""
     proc = subprocess.Popen([sys.executable, "-c", LATE_CLIENT, "stall", *NAMES],
-                            env=dict(ca_server, RFGUN_CA_CONNECT_S="10"), stdin=subprocess.DEVNULL,
+                            env=client_env(ca_server), stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()      # bounded: the client exits after RFGUN_CA_CONNECT_S without them
