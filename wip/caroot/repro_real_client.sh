@@ -5,15 +5,8 @@
 set -u
 cd "$(dirname "$0")/../.."
 CLIENT=$1; ROUNDS=${2:-30}; PAR=${3:-8}
-PY=/work/main/.venv/bin/python
-export PYTHONPATH=$PWD EPICS_CA_ADDR_LIST=127.0.0.1 EPICS_CA_AUTO_ADDR_LIST=NO EPICS_CAS_INTF_ADDR_LIST=127.0.0.1
-export EPICS_CA_SERVER_PORT=${PORT:-5996} EPICS_CA_REPEATER_PORT=$(( ${PORT:-5996} + 1 ))
-OUT=${OUT:-/tmp/caroot_real}; mkdir -p $OUT; rm -f $OUT/*
-nice -n 19 $PY -c "from caproto.sync.repeater import run; run(host='127.0.0.1')" >$OUT/repeater.log 2>&1 &
-REP=$!
-nice -n 19 $PY wip/caroot/repro_server.py $OUT/server.jsonl 5 >$OUT/server.out 2>&1 &
-SRV=$!
-sleep 3
+OUT=${OUT:-/tmp/caroot_real}
+source wip/caroot/start_server.sh 5996
 NAMES="RFGUN:T_G RFGUN:TICK:TIME RFGUN:T_1 RFGUN:PID:SENSORS RFGUN:SP"
 remade=0; failed=0; total=0
 for r in $(seq 1 $ROUNDS); do
