@@ -101,16 +101,9 @@ def make_supervised(scenario: Scenario, *, tracker: bool = False, edge_ramp: boo
     On by default, as in the graph: over noise seeds it removes the second trips of the landing law
     alone after a restart from outside the capture range; ``edge_ramp=False`` is the planner before
     (the clock profile of the ramp, ``rfgun results --recovery --no-edge-ramp``)."""
-    from rfgun_ros.planning.restart import PausingRamp
-    params = scenario.model_params()
-    config = None
-    if edge_ramp:
-        from rfgun_ros.supervision.operating import edge_ramp_config
-        config = edge_ramp_config(sigma_K=scenario.sensor_noise_std_K)
-        ramp = PausingRamp(scenario.rf_interlock.ramp_s)
-    else:
-        ramp = RampRestart(0.0, scenario.rf_interlock.ramp_s)
-    pl = RecoveryPlanner(params, restart=ramp, period_s=scenario.control_period_s, config=config)
+    from rfgun_ros.supervision.operating import restart_and_config
+    ramp, config = restart_and_config(scenario.rf_interlock.ramp_s, scenario.sensor_noise_std_K, edge_ramp=edge_ramp)
+    pl = RecoveryPlanner(scenario.model_params(), restart=ramp, period_s=scenario.control_period_s, config=config)
     tr = ResonanceTracker(scenario.inputs_at(0.0).setpoint_degC) if tracker else None
     return SupervisedController(pl, tracker=tr, period_s=scenario.control_period_s)
 

@@ -161,8 +161,6 @@ def edge_ramp_config(base=None, sigma_K: float = 0.0):
     missed pulse's cooling to the cold edge, CAPTURE_MARGIN_K to the edge at full field -- lands.
     Use with ``make_planner(..., pausing_ramp=True)``. ``base``: a PlannerConfig to start from;
     ``sigma_K``: the T_g sensor's noise sigma (K): the glide starts only if it lands from T_g -+ sigma."""
-    import dataclasses
-
     from rfgun_ros.planning.planner import PlannerConfig
     return dataclasses.replace(base or PlannerConfig(), edge_paced_ramp=True, ramp_pulse_level=True,
                                predicted_cold_margin_pulses=1.0, predicted_trip_margin_K=CAPTURE_MARGIN_K,
@@ -197,12 +195,23 @@ def planner_for_plant(params, *, ramp_s: float, sensor_noise_std_K: float, perio
     ``params`` the controller's model, ``ramp_s`` the interlock's field ramp (s),
     ``sensor_noise_std_K`` the T_g sensor's noise (K; the edge ramp's glide test), ``period_s`` the
     control period (s); the options as there."""
+    restart, config = restart_and_config(ramp_s, sensor_noise_std_K, pausing_ramp=pausing_ramp, config=config,
+                                         edge_ramp=edge_ramp)
+    return GraphPlanner(params, run_mpc=run_mpc, restart=restart, period_s=period_s, config=config)
+
+
+def restart_and_config(ramp_s: float, sensor_noise_std_K: float, *, pausing_ramp: bool = False, config=None,
+                       edge_ramp: bool = True):
+    """The planner's restart profile and configuration (``config``, None = the default) for the
+    interlock's field ramp ``ramp_s`` (s) and the T_g sensor's noise (K): with ``edge_ramp`` the
+    hot-edge configuration (:func:`edge_ramp_config`) and the pausing ramp, else the pausing ramp
+    only if ``pausing_ramp``, the clock profile otherwise. The graph's planner and the in-process
+    supervisor (:func:`rfgun_ros.planning.supervised.make_supervised`) are made with it."""
     from rfgun_ros.planning.restart import PausingRamp, RampRestart
     if edge_ramp:
         config = edge_ramp_config(config, sigma_K=sensor_noise_std_K)
         pausing_ramp = True
-    restart = PausingRamp(ramp_s) if pausing_ramp else RampRestart(0.0, ramp_s)
-    return GraphPlanner(params, run_mpc=run_mpc, restart=restart, period_s=period_s, config=config)
+    return (PausingRamp(ramp_s) if pausing_ramp else RampRestart(0.0, ramp_s)), config
 
 
 def run_graph_twin(scenario, params=None, **planner_kw):
@@ -216,4 +225,5 @@ def run_graph_twin(scenario, params=None, **planner_kw):
 
 
 __all__ = ["CAPTURE_MARGIN_K", "GraphPlanner", "GraphTwin", "PLANNER_MODE_NAMES", "SUPERVISOR_MODES",
-           "edge_ramp_config", "effective_mode", "graph_decide_mode", "make_planner", "planner_for_plant", "rf_status", "run_graph_twin", "shift_heater_disturbance"]
+           "edge_ramp_config", "effective_mode", "graph_decide_mode", "make_planner", "planner_for_plant",
+           "restart_and_config", "rf_status", "run_graph_twin", "shift_heater_disturbance"]

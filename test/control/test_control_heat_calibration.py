@@ -15,6 +15,7 @@ from rfgun_ros.control.heat_calibration import HeatCalibration
 from rfgun_ros.control.mpc import MpcController
 from rfgun_ros.loop import run_closed_loop
 from rfgun_ros.model.parameters import load_nominal
+from rfgun_ros.planning.model import Estimate
 from rfgun_ros.planning.planner import PlannerConfig, mpc_state_from_estimate
 from rfgun_ros.planning.rig import recovery_time_s
 from rfgun_ros.scenario import scenario_from_mapping
@@ -95,20 +96,18 @@ def test_handover_state_takes_the_gun_heat_from_the_calibration():
     for k in range(3):
         hc.update(float(k), t_g, t_1, 29000.0)
 
-    class Est:
-        x = (t_g, t_1, mpc.op.valve, 40.0, 41.0)
-        t1_history = (t_1,) * 40
-
+    est = Estimate((t_g, t_1, mpc.op.valve, 40.0, 41.0), P.cold_water_degC, P.pump_fraction, (t_1,) * 40,
+                   P.heater_fraction, mpc.op.valve)
     names = mpc.aug.disturbances
-    x = mpc_state_from_estimate(mpc, Est, P.heater_fraction, P.heater_fraction, P.heater_max_power_W,
+    x = mpc_state_from_estimate(mpc, est, P.heater_fraction, P.heater_fraction, P.heater_max_power_W,
                                 heat_cal=hc, p_cav_W=29000.0)
     n = mpc.model.n
     assert x[n + names.index("Q_gun")] == pytest.approx(0.01 * P.coupling_ratio * 29000.0, rel=1e-9)
     # without the calibration and before the MPC ever acted: 0; after it acted: its own last estimates
-    x0 = mpc_state_from_estimate(mpc, Est, P.heater_fraction, P.heater_fraction, P.heater_max_power_W)
+    x0 = mpc_state_from_estimate(mpc, est, P.heater_fraction, P.heater_fraction, P.heater_max_power_W)
     assert np.all(x0[n:] == 0.0)
     mpc.operating_disturbances = np.arange(1.0, len(names) + 1.0)
-    x1 = mpc_state_from_estimate(mpc, Est, P.heater_fraction + 0.1, P.heater_fraction, P.heater_max_power_W)
+    x1 = mpc_state_from_estimate(mpc, est, P.heater_fraction + 0.1, P.heater_fraction, P.heater_max_power_W)
     for j, name in enumerate(names):
         want = 0.1 * P.heater_max_power_W if name == "Q_heater" else j + 1.0
         assert x1[n + j] == pytest.approx(want)
