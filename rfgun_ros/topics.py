@@ -44,8 +44,13 @@ QOS_PROFILES = {
     "diagnostics": ("reliable", "volatile", "keep_last", 100),
     # /clock: reliable publisher (a best-effort subscriber such as rclpy's TimeSource matches)
     "clock": ("reliable", "volatile", "keep_last", 1000),
-    # a state that a late joiner must get at once (the supervisor's mode): latched
-    "latched": ("reliable", "transient_local", "keep_last", 1),
+    # a state that a late joiner must get at once (the supervisor's mode): latched. The writer
+    # keeps the last 100 changes, not 1: a reliable writer repairs only what its history still
+    # holds, so with depth 1 a change that a reader had not acknowledged (its datagram dropped
+    # under load, repaired only at the next heartbeat) was replaced by the next one and lost for
+    # good -- CI, 2026-12-21: STANDBY missing from the bag, 20 ticks before RECOVERY
+    # (test/test_topics_latched.py). A late joiner gets the last 100 changes, the current one last.
+    "latched": ("reliable", "transient_local", "keep_last", 100),
 }
 
 SENSOR_NAMES = ("t_g", "t_1", "t_2", "t_3", "t_4", "t_cw")
