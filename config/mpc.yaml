@@ -94,6 +94,19 @@ variants:
     disturbances: [T_cw, Q_gun, Q_heater, bias_T_1, bias_T_2]
     feedforward_cold_water: true    # the measured T_cw (Fig. 3) as a known input over the horizon
     feedforward_cavity_power: true  # the LLRF's answer of the tick (cavity power over [t_k, t_k+1))
+    cavity_power_walk_W: 1.0   # W per sample: the fed-forward cavity power is filtered
+                               # (rfgun_ros.control.power_filter: local level, the reading noise
+                               # estimated from the readings, steps passed within samples). An exact
+                               # reading passes unchanged; a noisy one is averaged with a time constant
+                               # of sigma / 1 W samples (30 s for 0.1 % of 30 kW). 1 W: the amplitude
+                               # loop holds the cavity power, it changes in steps (RF step, trip),
+                               # which the step test passes. Without the filter 1 % reading noise lost
+                               # the gun in 6 of 6 runs (docs/recovery.md, "The fed-forward cavity
+                               # power is filtered")
+    cavity_power_noise_window_samples: 120  # second differences of the noise estimate: its std is
+                               # 13 % of sigma over 50000 samples of white noise, no false step
+                               # (60: 18 %, and 3 false steps; 240: 9 %, but slower to follow a change
+                               # of the noise, e.g. RF off, where the reading is 0)
     startup_average_samples: 30     # hold the applied valve 30 s at start and converge the estimator
                                # on the mean reading (noise 1 mK / sqrt(30) = 0.18 mK): converged on
                                # one reading, the slow Q_gun state took its 1 mK noise for an offset

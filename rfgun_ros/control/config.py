@@ -14,6 +14,7 @@ import yaml
 from rfgun_ros.control.linearize import LLRF_CHOICES
 from rfgun_ros.control.observer import DISTURBANCE_NAMES
 from rfgun_ros.control.pid import PidGains
+from rfgun_ros.control.power_filter import MIN_DIFFERENCES
 from rfgun_ros.errors import ConfigError
 from rfgun_ros.validation import require_number as _num
 from rfgun_ros.resources import config_path
@@ -49,6 +50,9 @@ class MpcConfig:
     residual_nis_threshold: float = 3.0     # alarm when the windowed mean NIS exceeds this (1 = as modelled)
     startup_average_samples: int = 0        # samples the valve is held at start while the sensors
                                             # are averaged; the estimator is converged on the mean
+    cavity_power_walk_W: float | None = None  # feed-forward cavity power filtered (control.power_filter):
+                                            # std of the true power's change per sample, W; None = as read
+    cavity_power_noise_window_samples: int = 120  # second differences of the filter's noise estimate
     eps_abs: float = 1.0e-6
     eps_rel: float = 1.0e-6
     max_iter: int = 4000
@@ -73,11 +77,13 @@ def _bool(key: str, value: Any) -> bool:
 
 _VARIANT_KEYS = {"model_llrf", "model_delays", "feedforward_cold_water", "feedforward_cavity_power", "disturbances", "prediction_horizon",
                  "control_horizon", "q_per_mK2", "r_per_permille2", "disturbance_noise", "state_noise_K",
-                 "sensor_noise_K", "startup_average_samples"}
+                 "sensor_noise_K", "startup_average_samples", "cavity_power_walk_W",
+                 "cavity_power_noise_window_samples"}
 _SECTION_KEYS = {"horizons": {"prediction", "control"}, "weights": {"q_per_mK2", "r_per_permille2"},
                  "constraints": {"valve_min", "valve_max", "max_move_per_step"},
                  "estimator": {"sensor_noise_K", "state_noise_K", "disturbance_noise", "startup_average_samples",
-                               "residual_window_samples", "residual_nis_threshold"},
+                               "residual_window_samples", "residual_nis_threshold", "cavity_power_walk_W",
+                               "cavity_power_noise_window_samples"},
                  "solver": {"eps_abs", "eps_rel", "max_iter", "polishing"}, "variants": set(VARIANTS)}
 _TOP_KEYS = {"format", "variant", "sample_time_s", "horizons", "weights", "constraints", "estimator", "solver",
              "variants"}
@@ -117,7 +123,8 @@ def mpc_config_from_mapping(doc: Any, *, variant: str | None = None, where: str 
         if k in w:
             merged[k] = w[k]
     for k in ("sensor_noise_K", "state_noise_K", "disturbance_noise", "startup_average_samples",
-              "residual_window_samples", "residual_nis_threshold"):
+              "residual_window_samples", "residual_nis_threshold", "cavity_power_walk_W",
+              "cavity_power_noise_window_samples"):
         if k in e:
             merged[k] = e[k]
     variants = section("variants")
@@ -176,6 +183,15 @@ def mpc_config_from_mapping(doc: Any, *, variant: str | None = None, where: str 
         if isinstance(n_avg, bool) or not isinstance(n_avg, int) or n_avg < 0:
             raise ConfigError(f"{vw}.startup_average_samples = {n_avg!r}: expected an integer >= 0 (samples)")
         kw["startup_average_samples"] = n_avg
+    if merged.get("cavity_power_walk_W") is not None:
+        kw["cavity_power_walk_W"] = _num(f"{vw}.cavity_power_walk_W", merged["cavity_power_walk_W"],
+                                         "W per sample (or null: the cavity power as read)", positive=True)
+    if "cavity_power_noise_window_samples" in merged:
+        n_win = merged["cavity_power_noise_window_samples"]
+        if isinstance(n_win, bool) or not isinstance(n_win, int) or n_win < MIN_DIFFERENCES:
+            raise ConfigError(f"{vw}.cavity_power_noise_window_samples = {n_win!r}: expected an integer "
+                              f">= {MIN_DIFFERENCES} (samples)")
+        kw["cavity_power_noise_window_samples"] = n_win
     if "sensor_noise_K" in merged:
         kw["sensor_noise_K"] = _num(f"{where}.estimator.sensor_noise_K", merged["sensor_noise_K"], "K", positive=True)
     if "state_noise_K" in merged:

@@ -45,6 +45,7 @@ from rfgun_ros.errors import ConfigError
 from rfgun_ros.control.discretize import DiscreteModel, discretize, with_input_delay
 from rfgun_ros.control.linearize import I_LLRF, I_TG, I_VF, linearize
 from rfgun_ros.control.observer import DISTURBANCE_UNITS, AugmentedModel, KalmanFilter, augment
+from rfgun_ros.control.power_filter import CavityPowerFilter
 from rfgun_ros.control.residual import InnovationMonitor
 from rfgun_ros.model.parameters import PlantParams
 from rfgun_ros.model.trim import OperatingPoint
@@ -220,6 +221,9 @@ class MpcController:
         for j, name in enumerate(dist):
             qd[n + j] = config.disturbance_noise[name] ** 2
         self.kf = KalmanFilter(self.aug, qd, np.full(5, config.sensor_noise_K ** 2))
+        #: the feed-forward cavity power's filter (None: the reading as it is)
+        self.power_filter = (CavityPowerFilter(config.cavity_power_walk_W, config.cavity_power_noise_window_samples)
+                             if config.feedforward_cavity_power and config.cavity_power_walk_W is not None else None)
         self.monitor = InnovationMonitor(self.kf.innovation_covariance, config.residual_window_samples,
                                          config.residual_nis_threshold)
         cz = np.zeros(self.aug.n)
@@ -258,7 +262,9 @@ class MpcController:
         self._u = min(max(float(valve), self.config.valve_min), self.config.valve_max)
         self._first = True
         self._avg: list[tuple[np.ndarray, np.ndarray]] = []   # start-up samples (y, w)
-        self._p_cav = math.nan                 # last valid cavity power received (W)
+        self._p_cav = math.nan                 # last valid cavity power received (W; filtered if configured)
+        if self.power_filter is not None:
+            self.power_filter.reset()
         self._t_next = -math.inf
         self._failures = 0
         self._plan: np.ndarray | None = None   # moves (permille) of the last solved plan
@@ -332,8 +338,8 @@ class MpcController:
         w = np.zeros(3)
         if self.config.feedforward_cold_water and math.isfinite(m.t_cw):
             w[0] = m.t_cw - self.t_cw_op
-        if math.isfinite(m.p_cav_W):
-            self._p_cav = m.p_cav_W            # a tick without the LLRF's answer keeps the last one
+        if math.isfinite(m.p_cav_W):           # a tick without the LLRF's answer keeps the last one
+            self._p_cav = m.p_cav_W if self.power_filter is None else self.power_filter.update(m.p_cav_W)
         if self.config.feedforward_cavity_power and math.isfinite(self._p_cav):
             # eqs. (7), (19): the gun dissipates (R_L/R_sh) of the power the cavity takes; held
             # over the horizon (the LLRF's amplitude loop holds it until its set point changes)

@@ -149,6 +149,17 @@ LIMITS = """## How the best MPC gets there, and what limits it (read with the ta
   These large steps are limited by the valve drive's slew limit (0.05 of the stroke per tick,
   `max_valve_step`, docs/faults.md; the MPC plans with it, `max_move_per_step`): without it the
   +-1 kW peaks were 7.2 / 7.4 mK, but one garbage command could collapse the gun.
+- **A noisy power reading** (`cavity_power_walk_W`, rfgun_ros/control/power_filter.py): the
+  fed-forward cavity power passes a local-level filter. The filter estimates the reading's noise
+  from the readings themselves (the robust scale of their second differences) and passes a step
+  within a few samples. An exact reading passes as it is, so this table is the same with and
+  without the filter. With each tick's power x (1 + REL N(0, 1)), over the default scenario and
+  rf_step, seeds 42-44 (`bench/bench_power_noise.py --sweep`), the median T_g RMS is:
+  - 0.87 -> 0.37 mK at 0.1 %;
+  - 2.75 -> 0.52 mK at 0.3 %;
+  - at 1 % the gun was lost in 6 of 6 runs and is now held in all (peak up to 35 mK: rf_step's +1 %
+    step is the size of the noise and is found only after about 70 samples).
+  docs/recovery.md, "The fed-forward cavity power is filtered".
 - **Start-up**: the offset-free variants hold the applied valve for 30 s and converge their
   estimator on the mean reading (`startup_average_samples`); converged on one noisy reading the
   slow disturbance states took the noise for a real offset and moved the gun by ~0.9 mK for

@@ -301,6 +301,10 @@ class MpcControllerNode(ControllerNode):
         values.update({f"disturbance_{k}": f"{v:.6g}" for k, v in info.disturbances.items()})
         if self.cfg.feedforward_cavity_power:
             values["feedforward_cavity_power_W"] = f"{info.cavity_power_W:.1f}"
+            pf = self.controller.power_filter
+            if pf is not None:          # (control.power_filter: the LLRF's reading noise, as estimated)
+                values["cavity_power_noise_W"] = f"{pf.noise_std_W:.2f}"
+                values["cavity_power_steps"] = pf.steps
         self.publish_diagnostics(t_ns, level, "running" if level == OK else
                                  ("saturated" if info.ok else f"solver failed: {info.fallback.replace('_', ' ')}"),
                                  values)

@@ -297,9 +297,13 @@ def test_mpc_ff_on_topics_equals_in_process_loop(tmp_path, ros_env):
     assert np.max(np.abs(s.t_g_true - s.setpoint)) < 10e-3        # inside the band through both steps
     # (by the diagnostics' own stamp, the tick they report: the log time is the recorder's clock
     # at receipt, and the recorder, below the loop's priority, may write a tick 100 ticks late)
-    fed = [float(v["feedforward_cavity_power_W"])
-           for _topic, _type, _log_ns, msg in read_messages(str(run / "run.mcap"), topics=[topics.DIAGNOSTICS])
-           for st in msg.status if st.name == "rfgun/mpc_controller"
-           for v in [{kv.key: kv.value for kv in st.values}]
-           if "feedforward_cavity_power_W" in v and topics.stamp_to_ns(msg.header.stamp) > 200e9]
+    diag = [v for _topic, _type, _log_ns, msg in read_messages(str(run / "run.mcap"), topics=[topics.DIAGNOSTICS])
+            for st in msg.status if st.name == "rfgun/mpc_controller"
+            for v in [{kv.key: kv.value for kv in st.values}]
+            if "feedforward_cavity_power_W" in v and topics.stamp_to_ns(msg.header.stamp) > 200e9]
+    fed = [float(v["feedforward_cavity_power_W"]) for v in diag]
     assert fed and all(abs(p - 30500.0) < 50.0 for p in fed), fed
+    # the feed-forward's filter (control.power_filter) finds the emulator's exact reading noise-free
+    # (what it sees is the power's own sub-watt wiggle under the amplitude loop)
+    noise = [float(v["cavity_power_noise_W"]) for v in diag]
+    assert len(noise) == len(fed) and max(noise) < 5.0, noise
