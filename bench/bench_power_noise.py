@@ -12,12 +12,18 @@ None`` (the MPC before the filter). Figures of the true T_g against the set poin
 
 The one-run table: the default scenario cut to 3600 s (its cold-water step at 1800 s inside),
 seed 42. ``--sweep``: the default scenario (3600 s) and rf_step (1800 s, its +1 % step at 900 s),
-seeds 42-44 each, median and worst. About 10 s per run of 3600 ticks.
+seeds 42-44 each, median and worst. About 10 s per run of 3600 ticks. ``--speed``: the
+filter's update against the MPC's own step, per tick over 1800 ticks of the default scenario
+with 0.1 % noise (wall time, p50 and p99; the ratio is the figure that does not depend on the
+host's load)::
+
+    nice -n 10 .venv/bin/python bench/bench_power_noise.py --speed
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import time
 
 import numpy as np
 
@@ -40,10 +46,42 @@ def run(name: str, duration_s: int, seed: int, rel: float, filtered: bool) -> di
             "lost": bool(np.any(np.diff(lg.rf_state_code) != 0))}
 
 
+def speed() -> None:
+    sc = dataclasses.replace(load_scenario("default"), duration_s=1800, seed=42)
+    planner = make_planner(sc)
+    mpc, filt = planner.mpc, planner.mpc.power_filter
+    t_mpc: list[float] = []
+    t_filt: list[float] = []
+    mpc_update, filt_update = mpc.update, filt.update
+
+    def timed_mpc(m):
+        t0 = time.perf_counter()
+        out = mpc_update(m)
+        t_mpc.append(time.perf_counter() - t0)
+        return out
+
+    def timed_filt(p):
+        t0 = time.perf_counter()
+        out = filt_update(p)
+        t_filt.append(time.perf_counter() - t0)
+        return out
+
+    mpc.update, filt.update = timed_mpc, timed_filt
+    run_closed_loop(sc, PowerNoise(GraphTwin(planner), 0.001, 42))
+    a, b = np.array(t_filt) * 1e6, np.array(t_mpc) * 1e6
+    print(f"filter update: p50 {np.percentile(a, 50):.1f} us, p99 {np.percentile(a, 99):.1f} us ({a.size} calls); "
+          f"MPC step (with the filter): p50 {np.percentile(b, 50):.1f} us, p99 {np.percentile(b, 99):.1f} us "
+          f"({b.size} calls); ratio of the p50s {np.percentile(a, 50) / np.percentile(b, 50):.3f}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sweep", action="store_true", help="six runs per noise level (median and worst)")
+    ap.add_argument("--speed", action="store_true", help="the filter's time per update against the MPC step")
     args = ap.parse_args(argv)
+    if args.speed:
+        speed()
+        return 0
     if not args.sweep:
         print("| power noise per tick | as read: peak mK | RMS mK | valve travel (strokes per h) "
               "| filtered: peak mK | RMS mK | valve travel |")

@@ -30,7 +30,6 @@ estimate is kept, as the MPC kept the last reading).
 """
 from __future__ import annotations
 
-import collections
 import math
 
 import numpy as np
@@ -79,54 +78,71 @@ class CavityPowerFilter:
         self.noise_std_W = 0.0              # estimated reading noise (std), W
         self.steps = 0                      # steps detected since the reset
         self._last = (math.nan, math.nan)   # the two readings before this one
-        self._diffs: collections.deque[float] = collections.deque(maxlen=self.window)
-        self._since: collections.deque[float] = collections.deque(maxlen=STEP_SCALES[-1])  # readings since the last step
+        self._d = np.zeros(self.window)     # ring buffer of the last second differences
+        self._nd = 0                        # how many it holds
+        self._id = 0                        # where the next one goes
+        # prefix sums of the readings since the last step (the newest STEP_SCALES[-1] + 1): the
+        # mean of the newest m readings is (cs[-1] - cs[-1 - m]) / m
+        self._cs = [0.0]
         self._warm = True                   # no noise estimate yet: readings pass as they are
 
     def update(self, reading_W: float) -> float:
         """Take one reading (W; non-finite: skipped) and return the filtered cavity power (W; nan
-        until the first finite reading)."""
+        until the first finite reading). About 20 us in the closed loop, 1/8 of the MPC step
+        (bench/bench_power_noise.py --speed)."""
         p = float(reading_W)
         if not math.isfinite(p):
             return self.estimate_W
         p1, p2 = self._last
-        if math.isfinite(p2):
-            self._diffs.append(p - 2.0 * p1 + p2)
+        if p2 == p2:                        # (not nan: two readings before this one)
+            self._d[self._id] = p - 2.0 * p1 + p2
+            self._id = (self._id + 1) % self.window
+            self._nd = min(self._nd + 1, self.window)
         self._last = (p, p1)
-        self._since.append(p)
-        if len(self._diffs) < MIN_DIFFERENCES:
+        cs = self._cs
+        cs.append(cs[-1] + p)
+        if len(cs) > STEP_SCALES[-1] + 1:
+            del cs[0]
+        if self._nd < MIN_DIFFERENCES:
             self.estimate_W, self.var_W2 = p, 0.0
             return p
-        d = np.fromiter(self._diffs, float, len(self._diffs))
-        sigma = float(np.median(np.abs(d - np.median(d)))) * _MAD_TO_READING_STD
+        d = self._d if self._nd == self.window else self._d[:self._nd]
+        sigma = _median(np.abs(d - _median(d))) * _MAD_TO_READING_STD
         self.noise_std_W = sigma
         r = sigma * sigma
+        n = len(cs) - 1                     # readings since the last step (at most STEP_SCALES[-1])
         if self._warm:       # the first filtered sample: start from the mean of the readings so far
             self._warm = False
-            self.estimate_W = sum(self._since) / len(self._since)
-            self.var_W2 = r / len(self._since)
+            self.estimate_W = (cs[-1] - cs[0]) / n
+            self.var_W2 = r / n
             return self.estimate_W
         prior = self.var_W2 + self.q_W2
-        # the step test: the means of the newest 1, 2, 4, ... readings since the last step
-        n = len(self._since)
-        newest = np.cumsum(np.fromiter(reversed(self._since), float, n))
-        for m in STEP_SCALES:
+        est, top = self.estimate_W, cs[-1]
+        for m in STEP_SCALES:               # the step test: the means of the newest 1, 2, 4, ...
             if m > n:
                 break
-            mean = newest[m - 1] / m
-            if abs(mean - self.estimate_W) > STEP_SIGMA * math.sqrt(r / m + prior):
+            if abs((top - cs[-1 - m]) / m - est) > STEP_SIGMA * math.sqrt(r / m + prior):
                 # a step: the filter restarts at this reading, as after a reset (error variance
                 # that of one reading; the next ones are averaged in at gains 1/2, 1/3, ...). Not at
                 # the window's mean: a window over a ramp that the filter followed lags it
                 self.steps += 1
                 self.estimate_W, self.var_W2 = p, r
-                self._since.clear()
-                self._since.append(p)
+                self._cs = [0.0, p]
                 return p
         k = prior / (prior + r)
-        self.estimate_W += k * (p - self.estimate_W)
+        self.estimate_W = est + k * (p - est)
         self.var_W2 = (1.0 - k) * prior
         return self.estimate_W
+
+
+def _median(a: np.ndarray) -> float:
+    """np.median of a 1-d array, by partition (a few us instead of about 10 for 120 values)."""
+    n = a.size
+    h = n // 2
+    if n % 2:
+        return float(np.partition(a, h)[h])
+    lo_hi = np.partition(a, (h - 1, h))
+    return 0.5 * (float(lo_hi[h - 1]) + float(lo_hi[h]))
 
 
 __all__ = ["CavityPowerFilter", "MIN_DIFFERENCES", "STEP_SCALES", "STEP_SIGMA"]
