@@ -156,9 +156,9 @@ LIMITS = """## How the best MPC gets there, and what limits it (read with the ta
   without the filter. With each tick's power x (1 + REL N(0, 1)), over the default scenario and
   rf_step, seeds 42-44 (`bench/bench_power_noise.py --sweep`), the median T_g RMS is:
   - 0.87 -> 0.37 mK at 0.1 %;
-  - 2.75 -> 0.52 mK at 0.3 %;
-  - at 1 % the gun was lost in 6 of 6 runs and is now held in all (peak up to 35 mK: rf_step's +1 %
-    step is the size of the noise and is found only after about 70 samples).
+  - 2.75 -> 0.51 mK at 0.3 %;
+  - at 1 % the gun was lost in 6 of 6 runs and is now held in all (peak up to 28 mK: rf_step's +1 %
+    step is the size of the noise and is found only after about 50 samples).
   docs/recovery.md, "The fed-forward cavity power is filtered".
 - **Start-up**: the offset-free variants hold the applied valve for 30 s and converge their
   estimator on the mean reading (`startup_average_samples`); converged on one noisy reading the

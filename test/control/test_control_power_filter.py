@@ -112,7 +112,8 @@ class _NoisyPower:
         self.twin.reset(valve)
 
     def update(self, m):
-        return self.twin.update(dataclasses.replace(m, p_cav_W=m.p_cav_W * (1.0 + self.rel * self.rng.standard_normal())))
+        noisy = m.p_cav_W * (1.0 + self.rel * self.rng.standard_normal())
+        return self.twin.update(dataclasses.replace(m, p_cav_W=noisy))
 
 
 @pytest.mark.slow
@@ -134,3 +135,29 @@ def test_noisy_power_reading_holds_the_gun_only_with_the_filter():
         out[filtered] = (np.max(np.abs(lg.t_g_true[k] - lg.setpoint[k])), bool(np.any(np.diff(lg.rf_state_code) != 0)))
     assert out[True][0] < 0.010 and not out[True][1], out
     assert out[False][0] > 0.038 and out[False][1], out
+
+
+def test_a_step_found_late_restarts_from_the_readings_after_it():
+    # a +1 % step (282 W) under 1 % noise (300 W) is found only after tens of samples, on a long
+    # window that reaches back before the step: the restart averages the newest readings that show
+    # one level (their halves agree), so it is off by far less than one reading's noise (restarting
+    # at the newest reading alone: sigma = 300 W RMS)
+    sigma, size = 300.0, 282.0
+    errs, false = [], 0
+    for seed in range(40):
+        rng = np.random.default_rng([seed, 8])
+        true = np.full(800, P0)
+        true[400:] += size
+        f = CavityPowerFilter(1.0)
+        for k, z in enumerate(true + sigma * rng.standard_normal(800)):
+            before = f.steps
+            est = f.update(z)
+            if f.steps > before:
+                if k < 400:
+                    false += 1
+                else:
+                    errs.append(est - true[k])
+                    break
+    assert len(errs) >= 30                      # (most runs find it within 400 samples)
+    assert np.sqrt(np.mean(np.square(errs))) < 0.5 * sigma, errs
+    assert false <= 1                           # (40 x 400 samples at ~1e-6 per sample)
