@@ -115,6 +115,7 @@ class MpcControllerNode(ControllerNode):
         self.handover_from_planner = False
         self.handover_pending = False
         self.handovers = 0
+        self.llrf_missing_ticks = 0   # active ticks whose measurement had no valid LLRF cavity power
         self.readback_heater = math.nan
         self.start_lifecycle()
 
@@ -245,6 +246,10 @@ class MpcControllerNode(ControllerNode):
         OSQP's time limit for the windows of ``solver_faults``."""
         if self.heat_cal is not None:
             self.heat_cal.update(m.t_s, m.t_g, m.t_1, m.p_cav_W)
+        if self.cfg.feedforward_cavity_power and not math.isfinite(m.p_cav_W):
+            # a tick completed without the LLRF's answer (sensor_wait_s ran out): the controller
+            # keeps the last cavity power; counted (stats llrf_missing_ticks)
+            self.llrf_missing_ticks += 1
         self._handover(m)
         if self.sampled:
             prev, fresh = self.previous_sample(m)
@@ -342,7 +347,8 @@ class MpcControllerNode(ControllerNode):
     def extra_stats(self) -> dict:
         return {"residual_alarm_ticks": self.residual_alarm_ticks,
                 "residual_first_alarm_s": self.residual_first_alarm_s, "handovers_from_planner": self.handovers,
-                "heat_calibration_gain": self.heat_cal.gain if self.heat_cal is not None else None}
+                "heat_calibration_gain": self.heat_cal.gain if self.heat_cal is not None else None,
+                "llrf_missing_ticks": self.llrf_missing_ticks}
 
 
 def main(args=None) -> int:

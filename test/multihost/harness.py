@@ -15,6 +15,7 @@ unicast to the lab's hosts (ROS_AUTOMATIC_DISCOVERY_RANGE / ROS_STATIC_PEERS hon
 """
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -28,7 +29,7 @@ import pytest
 
 from rfgun_ros.deploy.netns import NetnsLab
 from rfgun_ros import topics
-from rfgun_ros.launcher import Launcher, write_params
+from rfgun_ros.launcher import EXPECTED_READERS_ENV, Launcher, graph_links, write_params
 from rfgun_ros.resources import config_path
 from rfgun_ros.sim_cli import RECORDER_WINDOW_TICKS
 
@@ -118,11 +119,18 @@ class Graph:
 
 def make_graph(run_dir: Path, base_env: dict, lab: NetnsLab | None, scenario: str, mode: str = "lockstep",
                rate: float = 1.0, plant_extra: dict | None = None, recorder_sim_time: bool = True,
-               fastdds_profile: Path | None = None) -> Graph:
+               fastdds_profile: Path | None = None, expect_readers: bool = False) -> Graph:
     """Parameters as ``rfgun sim SCENARIO --controller mpc`` writes them (rfgun_ros.sim_cli: the
     supervised graph, MPC in AUTO, PID as BACKUP), one
     params file for every host (each node reads its own section); ``fastdds_profile``: the Fast
-    DDS XML profile of every node, None = config/fastdds.xml (docs/deployment.md)."""
+    DDS XML profile of every node, None = config/fastdds.xml (docs/deployment.md).
+    ``expect_readers``: name every topic's readers to the nodes, as rfgun sim does
+    (rfgun_ros.launcher.graph_links; EXPECTED_READERS_ENV): each node's first message on a topic
+    then waits until they are matched. Without it a first message can reach a reader on another
+    host before that reader matched (CI, 2026-12-21: the LLRF's answer of tick 0 lost to the MPC,
+    which completed tick 0 without it after sensor_wait_s -- harmless for the control, but no
+    longer bit for bit the one-host run). Off for the link-cut runs: a first message published
+    during a cut would wait for its absent readers."""
     run_dir.mkdir(parents=True, exist_ok=True)
     bag = run_dir / "run.mcap"
     stats = {n: run_dir / f"{n}.stats.json" for n in ("plant_sim", "llrf_emulator", "controller", "mcap_recorder",
@@ -155,6 +163,9 @@ def make_graph(run_dir: Path, base_env: dict, lab: NetnsLab | None, scenario: st
     env = dict(base_env, ROS_LOG_DIR=str(run_dir / "log"))
     # (default: the deployment recipe's profile, writer heartbeat 0.2 s)
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(fastdds_profile or config_path("fastdds.xml"))
+    if expect_readers:
+        exp_subs, _pubs = graph_links(controllers=True)
+        env[EXPECTED_READERS_ENV] = json.dumps({t: sorted(n) for t, n in sorted(exp_subs.items()) if n})
     return Graph(Launcher(run_dir, env, pf), lab, env, run_dir, bag, stats)
 
 

@@ -67,7 +67,7 @@ def _published(graph) -> dict[str, int]:
 def test_three_hosts_lockstep_equal_one_host_bit_for_bit(lab, ros_env, tmp_path):
     # tcpdump-like count of every frame on the links (the bridge's namespace sees all of them)
     sniff_out = tmp_path / "sniff.json"
-    g = make_graph(tmp_path / "three", ros_env, lab, SCENARIO)
+    g = make_graph(tmp_path / "three", ros_env, lab, SCENARIO, expect_readers=True)
     try:
         g.extra.append(start_sniffer(lab, sniff_out))
         g.start_nodes()
@@ -84,6 +84,10 @@ def test_three_hosts_lockstep_equal_one_host_bit_for_bit(lab, ros_env, tmp_path)
     assert res.returncode == 0, res.stderr
 
     n = load_scenario(SCENARIO).n_ticks
+    # every tick's LLRF answer reached the MPC in both runs (a tick completed without it after
+    # sensor_wait_s changes the cavity-power filter's history; make_graph(expect_readers=True))
+    for stats in (g.stats["controller"], one / "controller.stats.json"):
+        assert json.loads(stats.read_text())["llrf_missing_ticks"] == 0, stats
     a, b = _series(g.bag, n), _series(one / "run.mcap", n)
     for field in ("t_g_true", "valve_command", "valve", "p_for_W"):
         _same(a[field], b[field], field)       # bit for bit
