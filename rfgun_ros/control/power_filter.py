@@ -28,8 +28,8 @@ changes without knowing the noise:
   restarted 1.5 sigma off, 450 W of heat that was not there; rf_step, seed 44.)
 
 Until ``MIN_DIFFERENCES`` second differences are known (after a reset) the reading passes as it
-is; the filter then starts from the mean of those readings. A non-finite reading is skipped (the last
-estimate is kept, as the MPC kept the last reading).
+is; the filter then starts from the mean of those readings. A non-finite reading is skipped (the
+last estimate is kept, as the MPC kept the last reading).
 """
 from __future__ import annotations
 
@@ -156,7 +156,6 @@ class CavityPowerFilter:
         self.estimate_W = est + k * (p - est)
         self.var_W2 = (1.0 - k) * prior
         return self.estimate_W
-
 
     def _level_readings(self, m: int) -> int:
         """How many of the newest ``m`` readings (a power of 2) the filter restarts from: the
