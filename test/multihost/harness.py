@@ -15,7 +15,6 @@ unicast to the lab's hosts (ROS_AUTOMATIC_DISCOVERY_RANGE / ROS_STATIC_PEERS hon
 """
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -29,7 +28,7 @@ import pytest
 
 from rfgun_ros.deploy.netns import NetnsLab
 from rfgun_ros import topics
-from rfgun_ros.launcher import EXPECTED_READERS_ENV, Launcher, graph_links, write_params
+from rfgun_ros.launcher import Launcher, graph_links, write_params
 from rfgun_ros.resources import config_path
 from rfgun_ros.sim_cli import RECORDER_WINDOW_TICKS
 
@@ -125,7 +124,7 @@ def make_graph(run_dir: Path, base_env: dict, lab: NetnsLab | None, scenario: st
     params file for every host (each node reads its own section); ``fastdds_profile``: the Fast
     DDS XML profile of every node, None = config/fastdds.xml (docs/deployment.md).
     ``expect_readers``: name every topic's readers to the nodes, as rfgun sim does
-    (rfgun_ros.launcher.graph_links; EXPECTED_READERS_ENV): each node's first message on a topic
+    (rfgun_ros.launcher.graph_links, Launcher.expect_readers): each node's first message on a topic
     then waits until they are matched. Without it a first message can reach a reader on another
     host before that reader matched (CI, 2026-12-21: the LLRF's answer of tick 0 lost to the MPC,
     which completed tick 0 without it after sensor_wait_s -- harmless for the control, but no
@@ -163,10 +162,11 @@ def make_graph(run_dir: Path, base_env: dict, lab: NetnsLab | None, scenario: st
     env = dict(base_env, ROS_LOG_DIR=str(run_dir / "log"))
     # (default: the deployment recipe's profile, writer heartbeat 0.2 s)
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(fastdds_profile or config_path("fastdds.xml"))
+    launcher = Launcher(run_dir, env, pf)
     if expect_readers:
-        exp_subs, _pubs = graph_links(controllers=True)
-        env[EXPECTED_READERS_ENV] = json.dumps({t: sorted(n) for t, n in sorted(exp_subs.items()) if n})
-    return Graph(Launcher(run_dir, env, pf), lab, env, run_dir, bag, stats)
+        launcher.expect_readers(graph_links(controllers=True)[0])
+    # (every host's environment is made from the launcher's, with the named readers)
+    return Graph(launcher, lab, launcher.env, run_dir, bag, stats)
 
 
 def wait_file(path: Path, timeout_s: float) -> None:
